@@ -1,0 +1,188 @@
+"""The messages on the bus, one frozen dataclass per topic (../shared/architecture.md).
+
+Every message carries its topic (a class attribute), a sequence number and source stamped by
+the publisher, and `t_capture`: the capture time [s] of the camera frame (or other sensor
+sample) it derives from, so latency is measured end to end. Times are seconds on the
+publishing host's monotonic-since-epoch clock (time.time()); vectors are world frame, SI.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+from app.errors import SchemaError
+from app.schema import param
+
+Vec3 = tuple[float, float, float]
+Vec7 = tuple[float, float, float, float, float, float, float]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Message:
+    """Envelope fields shared by every message."""
+
+    topic: ClassVar[str] = ""
+    seq: int = param(0, ge=0)  # per-topic sequence number of the publisher
+    src: str = ""  # name of the publishing service
+    t_capture: float = param(0.0, ge=0.0)  # capture time of the source data [s]
+
+
+@dataclass(frozen=True, kw_only=True)
+class BallObservation(Message):
+    """A triangulated ball position."""
+
+    topic: ClassVar[str] = "ball.observation"
+    t: float = param(ge=0.0)  # time of the observation [s]
+    p: Vec3  # position [m]
+    cameras: tuple[str, ...]  # cameras that saw the ball
+    residual_px: float = param(ge=0.0)  # RMS reprojection error [px]
+
+
+@dataclass(frozen=True, kw_only=True)
+class BallTrack(Message):
+    """The tracker's filtered state of one ball."""
+
+    topic: ClassVar[str] = "ball.track"
+    t: float = param(ge=0.0)
+    ball_id: int = param(ge=0)
+    state: tuple[float, ...] = param(min_length=6)  # p [m], v [m/s], then any spin [rad/s]
+    covariance: tuple[float, ...]  # row-major len(state) x len(state)
+
+    def __post_init__(self) -> None:
+        if len(self.covariance) != len(self.state) ** 2:
+            raise SchemaError("covariance", f"{len(self.state) ** 2} values", len(self.covariance))
+
+
+@dataclass(frozen=True, kw_only=True)
+class BallPrediction(Message):
+    """Where and when the ball crosses the hitting plane: the paper's P_rein."""
+
+    topic: ClassVar[str] = "ball.prediction"
+    t: float = param(ge=0.0)  # time the prediction was made [s]
+    ball_id: int = param(ge=0)
+    t_hit: float = param(ge=0.0)  # predicted crossing time [s]
+    p_hit: Vec3  # crossing point [m]
+    v_in: Vec3  # velocity at the crossing [m/s]
+    w_in: Vec3  # spin estimate at the crossing [rad/s] (zeros when not estimated)
+    covariance: tuple[float, ...] = param(length=36)  # 6x6 of (p_hit, v_in), row-major
+
+
+@dataclass(frozen=True, kw_only=True)
+class BallLanding(Message):
+    """A returned ball's bounce on the opponent's half."""
+
+    topic: ClassVar[str] = "ball.landing"
+    t: float = param(ge=0.0)
+    ball_id: int = param(ge=0)
+    p: Vec3  # landing point [m]
+    on_table: bool
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlanRequest(Message):
+    """The state machine asks the strategy engine for a return."""
+
+    topic: ClassVar[str] = "plan.request"
+    request_id: int = param(ge=0)
+    prediction: BallPrediction
+    mode: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlanReply(Message):
+    """A planned return, or a refusal with its reason (ok false, reason set)."""
+
+    topic: ClassVar[str] = "plan.reply"
+    request_id: int = param(ge=0)
+    ok: bool
+    reason: str = ""  # why the plan was refused ("" when ok)
+    cid: float = param(0.0, ge=0.0, le=1.0)  # competitiveness index of the target
+    p_target: Vec3 = (0.0, 0.0, 0.0)  # designated landing point [m]
+    v_out: Vec3 = (0.0, 0.0, 0.0)  # outgoing ball velocity [m/s], compensation included
+    dv_out: Vec3 = (0.0, 0.0, 0.0)  # the compensation part of v_out [m/s]
+    racket_normal: Vec3 = (0.0, 0.0, 1.0)  # R_h: racket face normal (unit)
+    racket_velocity: Vec3 = (0.0, 0.0, 0.0)  # R_h: racket velocity [m/s]
+    t_hit: float = param(0.0, ge=0.0)  # hit time [s]
+    p_hit: Vec3 = (0.0, 0.0, 0.0)  # hit point [m]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ArmCommand(Message):
+    """A joint trajectory for the arm: knots (time, q) to be interpolated by the servo."""
+
+    topic: ClassVar[str] = "arm.command"
+    kind: str  # "strike", "recover" or "hold"
+    t_hit: float = param(ge=0.0)  # hit time [s] (0 when not a strike)
+    times: tuple[float, ...] = param(min_length=1)  # knot times [s]
+    q: tuple[float, ...]  # knot joint positions [rad], 7 per knot, row-major
+
+    def __post_init__(self) -> None:
+        if len(self.q) != 7 * len(self.times):
+            raise SchemaError("q", f"{7 * len(self.times)} values (7 per knot)", len(self.q))
+        if any(b <= a for a, b in zip(self.times, self.times[1:], strict=False)):
+            raise SchemaError("times", "increasing knot times", self.times)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ArmState(Message):
+    """The arm as the drives report it."""
+
+    topic: ClassVar[str] = "arm.state"
+    t: float = param(ge=0.0)
+    q: Vec7  # joint positions [rad]
+    dq: Vec7  # joint velocities [rad/s]
+    drive_states: tuple[str, ...] = param(length=7)  # CiA 402 state of each drive
+    fault: str = ""  # "" when healthy, else why the arm stopped
+
+
+@dataclass(frozen=True, kw_only=True)
+class FsmState(Message):
+    """A transition of the robot's state machine, with its reason."""
+
+    topic: ClassVar[str] = "fsm.state"
+    t: float = param(ge=0.0)
+    state: str
+    previous: str
+    reason: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class Heartbeat(Message):
+    """Liveness and counters of one service."""
+
+    topic: ClassVar[str] = "sys.heartbeat"
+    service: str
+    t: float = param(ge=0.0)
+    state: str  # "starting", "running", "fault", "stopping"
+    counters: dict[str, int]
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimTruth(Message):
+    """Simulation only: the true ball, which the renderer draws."""
+
+    topic: ClassVar[str] = "sim.truth"
+    t: float = param(ge=0.0)
+    ball_id: int = param(ge=0)
+    p: Vec3
+    v: Vec3
+    w: Vec3
+
+
+TOPICS: dict[str, type[Message]] = {
+    cls.topic: cls
+    for cls in (
+        BallObservation,
+        BallTrack,
+        BallPrediction,
+        BallLanding,
+        PlanRequest,
+        PlanReply,
+        ArmCommand,
+        ArmState,
+        FsmState,
+        Heartbeat,
+        SimTruth,
+    )
+}

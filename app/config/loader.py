@@ -1,0 +1,107 @@
+"""Layered TOML configuration: default.toml, then overlays (later wins), then --set pairs.
+
+Every key keeps the name of the layer that set it, so a validation error names the file,
+the key path, what was expected and what was found, in one line.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from app.config.sections import Config
+from app.errors import ConfigError, SchemaError
+from app.schema import build
+
+SET_SOURCE = "--set"
+
+
+def config_dir() -> Path:
+    """The project's config folder ($TTBOT_CONFIG_DIR, else config/ beside the package)."""
+    env = os.environ.get("TTBOT_CONFIG_DIR")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "config"
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """A TOML file as a dict; one ConfigError if it is missing or not TOML."""
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(str(path), "", "an existing TOML file", "no such file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(str(path), "", "valid TOML", str(err)) from None
+
+
+def parse_set(pair: str) -> dict[str, Any]:
+    """'a.b.c=value' -> {'a': {'b': {'c': value}}}; value is TOML, or a bare string."""
+    key, sep, raw = pair.partition("=")
+    parts = key.strip().split(".")
+    if not sep or not all(parts):
+        raise ConfigError(SET_SOURCE, key, "dotted.key=value", pair)
+    try:
+        value: Any = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    out: dict[str, Any] = {parts[-1]: value}
+    for part in reversed(parts[:-1]):
+        out = {part: out}
+    return out
+
+
+def merge_layers(layers: Sequence[tuple[str, dict[str, Any]]]) -> tuple[dict[str, Any], dict[str, str]]:
+    """Deep-merge (source, table) layers; returns the merged table and key path -> source."""
+    merged: dict[str, Any] = {}
+    origin: dict[str, str] = {}
+
+    def merge(dst: dict[str, Any], src: dict[str, Any], prefix: str, source: str) -> None:
+        for key, value in src.items():
+            path = f"{prefix}.{key}" if prefix else key
+            if isinstance(value, dict) and isinstance(dst.get(key), dict):
+                merge(dst[key], value, path, source)
+            else:
+                dst[key] = value
+                for stale in [p for p in origin if p.startswith(path + ".")]:
+                    del origin[stale]
+            if isinstance(value, dict):
+                origin.setdefault(path, source)
+            else:
+                origin[path] = source
+
+    for source, table in layers:
+        merge(merged, table, "", source)
+    return merged, origin
+
+
+def _source_of(path: str, origin: dict[str, str], default: str) -> str:
+    key = path.split("[", 1)[0]
+    while key:
+        if key in origin:
+            return origin[key]
+        key = key.rpartition(".")[0]
+    return default
+
+
+def load_layers(
+    files: Sequence[str | Path] = (), sets: Sequence[str] = ()
+) -> list[tuple[str, dict[str, Any]]]:
+    base = config_dir() / "default.toml"
+    layers = [(str(base), read_toml(base))]
+    layers += [(str(f), read_toml(Path(f))) for f in files]
+    layers += [(SET_SOURCE, parse_set(s)) for s in sets]
+    return layers
+
+
+def load_config(files: Sequence[str | Path] = (), sets: Sequence[str] = ()) -> Config:
+    """default.toml, the overlay files in order, then the --set pairs, validated into Config."""
+    layers = load_layers(files, sets)
+    merged, origin = merge_layers(layers)
+    try:
+        return build(Config, merged)
+    except SchemaError as err:
+        raise ConfigError(
+            _source_of(err.path, origin, layers[0][0]), err.path, err.expected, err.found
+        ) from None

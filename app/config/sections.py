@@ -1,0 +1,81 @@
+"""The configuration schema: one frozen dataclass per TOML table, documented in default.toml."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from app.frames import Transform
+from app.physics.model import PhysicsParams
+from app.schema import param
+
+Mode = Literal["cooperative", "competitive"]
+
+
+@dataclass(frozen=True)
+class FramesConfig:
+    """Frames as transforms world_from_frame."""
+
+    shoulder: Transform  # the robot's shoulder frame Os
+    landing: Transform  # the paper's landing frame Ow2: points [X height, Y along, Z across]
+
+
+@dataclass(frozen=True)
+class ModeConfig:
+    """Cooperative or competitive play, and how a return's free degree of freedom is chosen."""
+
+    name: Mode
+    return_free_dof: Literal["flight_time", "net_clearance"]
+    flight_time_s: float = param(gt=0.1, le=2.0)  # return flight time to the table [s]
+    net_clearance_m: float = param(ge=0.0, le=1.0)  # margin of the ball over the tape [m]
+
+
+@dataclass(frozen=True)
+class HittingConfig:
+    """Where the robot strikes: the hitting plane y = plane_y_m (the paper's P_rein lies there)."""
+
+    plane_y_m: float = param(ge=-3.0, le=0.0)
+    bounces_allowed: int = param(ge=0, le=1)  # incoming table bounces before the plane
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """ZeroMQ transport. Endpoints may use {runtime_dir}; tcp:// lets hosts be separate."""
+
+    runtime_dir: str  # "" = $RUNTIME_DIRECTORY (systemd), else $XDG_RUNTIME_DIR/ttbot, else a temp dir
+    sndhwm: int = param(ge=1, le=1_000_000)  # messages queued per subscriber before dropping
+    rcvhwm: int = param(ge=1, le=1_000_000)
+    heartbeat_period_s: float = param(gt=0.0, le=60.0)
+    heartbeat_timeout_s: float = param(gt=0.0, le=600.0)  # a service silent this long is stale
+    endpoints: dict[str, str]  # service name -> the endpoint its PUB socket binds
+    plan_endpoint: str  # the strategy service's REP socket
+
+
+@dataclass(frozen=True)
+class PathsConfig:
+    """Folders. Relative paths are taken from the working directory (the repo, or the unit's)."""
+
+    data_dir: str  # sessions, recordings, the learning memory
+    shared_data_dir: str  # data from elsewhere (env TTBOT_SHARED_DATA overrides)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The built-in physics stub."""
+
+    seed: int = param(ge=0)
+    ball_states: str  # JSON of real ball states, relative to paths.shared_data_dir
+    incoming_only: bool  # keep only states flying towards the robot (v_y < 0)
+
+
+@dataclass(frozen=True)
+class Config:
+    """Root of the configuration."""
+
+    mode: ModeConfig
+    frames: FramesConfig
+    physics: PhysicsParams
+    hitting: HittingConfig
+    bus: BusConfig
+    paths: PathsConfig
+    sim: SimConfig

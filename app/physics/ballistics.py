@@ -1,0 +1,154 @@
+"""Inverse ballistics: the outgoing velocity that lands a return on a wanted point.
+
+A return from the hit point p_hit must reach the table surface (ball centre at z = r) at the
+landing point (x, y) on the opponent's half. Three equations, three unknowns v_out, and one
+free degree of freedom chosen by the caller: the flight time T, or the clearance over the net.
+
+For a fixed T the flight model is shot with Newton's method (Jacobian by finite differences
+once, then Broyden updates: the flow map is smooth and nearly linear in v_out). With a clearance margin,
+T is the root of clearance(T) = margin (Brent). The landing point's Jacobian with respect to
+v_out follows from the fixed-T Jacobian, correcting for the change of the landing time:
+    dP_xy/dv = J_xy - v_xy (J_z / v_z)        (at z = r: dz = v_z dT + J_z dv = 0)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import brentq
+
+from app.errors import PlanningRefusal
+from app.physics.flight import IY, IZ, Coefficients, event_time, rk4_step
+from app.physics.model import PhysicsParams
+from app.physics.table import on_table
+
+FD_STEP_MPS = 1e-5  # finite-difference step of the shooting Jacobian [m/s]
+SHOOT_TOL_M = 1e-9  # landing point reached to this [m]
+SHOOT_MAX_ITER = 30
+
+
+@dataclass(frozen=True)
+class ReturnSolution:
+    """A solved return: outgoing velocity, flight time to the table, clearance over the net.
+
+    net_clearance_m: height of the ball's lowest point over the net's tape as it crosses y = 0.
+    jacobian: (2, 3) derivative of the landing point (x, y) [m] with respect to v_out [m/s].
+    v_land: velocity at the landing point [m/s].
+    """
+
+    v_out: np.ndarray
+    flight_time_s: float
+    net_clearance_m: float
+    jacobian: np.ndarray
+    v_land: np.ndarray
+
+
+def _rollout(p0: np.ndarray, v0: np.ndarray, w0: np.ndarray, duration_s: float, physics: PhysicsParams):
+    """Free flight for exactly duration_s; returns (final components, height of centre at y = 0)."""
+    c = Coefficients.of(physics.ball)
+    n = max(1, int(np.ceil(duration_s / physics.integration.dt_s - 1e-9)))
+    h = duration_s / n
+    s = (*map(float, p0), *map(float, v0), *map(float, w0))
+    z_net = np.nan
+    for _ in range(n):
+        s1 = rk4_step(s, h, c)
+        if s[IY] * s1[IY] < 0.0 or (s1[IY] == 0.0 and s[IY] != 0.0):
+            tau = event_time(s, s1, h, IY, 0.0)
+            z_net = rk4_step(s, tau, c)[IZ]
+        s = s1
+    return s, z_net
+
+
+def _flow(p0, v0, w0, T, physics) -> np.ndarray:
+    return np.array(_rollout(p0, v0, w0, T, physics)[0][:3])
+
+
+def _jacobian(p0, v0, w0, T, physics) -> np.ndarray:
+    base = _flow(p0, v0, w0, T, physics)
+    cols = []
+    for k in range(3):
+        dv = np.zeros(3)
+        dv[k] = FD_STEP_MPS
+        cols.append((_flow(p0, v0 + dv, w0, T, physics) - base) / FD_STEP_MPS)
+    return np.stack(cols, axis=1)
+
+
+def _shoot(p0, w0, target, T, physics, guess=None) -> np.ndarray:
+    g = np.array([0.0, 0.0, -physics.ball.gravity_mps2])
+    v = (target - p0 - 0.5 * g * T * T) / T if guess is None else np.array(guess, float)
+    jac = _jacobian(p0, v, w0, T, physics)
+    miss = _flow(p0, v, w0, T, physics) - target
+    for _ in range(SHOOT_MAX_ITER):
+        if np.max(np.abs(miss)) < SHOOT_TOL_M:
+            return v
+        step = -np.linalg.solve(jac, miss)
+        v = v + step
+        new_miss = _flow(p0, v, w0, T, physics) - target
+        # Broyden's update keeps the Jacobian true along the step taken: superlinear convergence
+        jac += np.outer(new_miss - miss - jac @ step, step) / (step @ step)
+        miss = new_miss
+    raise PlanningRefusal("no_solution", f"shooting did not converge for flight time {T:.3f} s")
+
+
+def _solution(p0, w0, v0, T, physics) -> ReturnSolution:
+    s, z_net = _rollout(p0, v0, w0, T, physics)
+    clearance = float(z_net - physics.ball.radius_m - physics.table.net_height_m)
+    j3 = _jacobian(p0, v0, w0, T, physics)
+    v_land = np.array(s[3:6])
+    if v_land[2] >= 0.0:
+        raise PlanningRefusal("no_solution", "the ball would rise through the table at the landing point")
+    jac = j3[:2] - np.outer(v_land[:2], j3[2]) / v_land[2]
+    return ReturnSolution(v_out=v0, flight_time_s=T, net_clearance_m=clearance, jacobian=jac, v_land=v_land)
+
+
+def solve_return(
+    p_hit: np.ndarray,
+    p_land_xy: np.ndarray,
+    physics: PhysicsParams,
+    *,
+    w_out: np.ndarray | None = None,
+    flight_time_s: float | None = None,
+    net_clearance_m: float | None = None,
+    flight_time_range_s: tuple[float, float] = (0.15, 1.2),
+) -> ReturnSolution:
+    """Outgoing velocity from p_hit [m] landing at p_land_xy = (x, y) [m] on the opponent's half.
+
+    Give exactly one of flight_time_s (time to the table) or net_clearance_m (margin of the
+    ball over the tape). w_out is the spin the ball leaves the racket with [rad/s]. Raises
+    PlanningRefusal with a reason ("target_off_table", "below_table", "net", "no_solution").
+    """
+    if (flight_time_s is None) == (net_clearance_m is None):
+        raise ValueError("give exactly one of flight_time_s or net_clearance_m")
+    p0 = np.asarray(p_hit, float)
+    w0 = np.zeros(3) if w_out is None else np.asarray(w_out, float)
+    x, y = map(float, p_land_xy)
+    r = physics.ball.radius_m
+    if not (y > 0.0 and on_table(x, y, physics.table)):
+        raise PlanningRefusal("target_off_table", f"({x:.3f}, {y:.3f}) m is not on the opponent's half")
+    if p0[2] <= r:
+        raise PlanningRefusal("below_table", f"hit height {p0[2]:.3f} m is at or below the table surface")
+    target = np.array([x, y, r])
+    if flight_time_s is not None:
+        sol = _solution(p0, w0, _shoot(p0, w0, target, flight_time_s, physics), flight_time_s, physics)
+        if sol.net_clearance_m < 0.0:
+            raise PlanningRefusal(
+                "net", f"a {flight_time_s:.3f} s return passes {-sol.net_clearance_m:.3f} m under the tape"
+            )
+        return sol
+    margin = float(net_clearance_m)  # type: ignore[arg-type]
+    guess: list[np.ndarray] = []
+
+    def excess(T: float) -> float:
+        v0 = _shoot(p0, w0, target, T, physics, guess[-1] if guess else None)
+        guess.append(v0)
+        z_net = _rollout(p0, v0, w0, T, physics)[1]
+        return float(z_net - r - physics.table.net_height_m - margin)
+
+    t_lo, t_hi = flight_time_range_s
+    hi = excess(t_hi)
+    if hi < 0.0:
+        raise PlanningRefusal("net", f"no return within {t_hi:.2f} s clears the net by {margin:.3f} m")
+    lo = excess(t_lo)
+    T = t_lo if lo >= 0.0 else brentq(excess, t_lo, t_hi, xtol=1e-9)
+    return _solution(p0, w0, _shoot(p0, w0, target, T, physics, guess[-1]), T, physics)

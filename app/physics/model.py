@@ -1,0 +1,89 @@
+"""Physical parameters of ball, table and racket (config sections) and the ball state."""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.errors import SchemaError
+from app.schema import param
+
+
+@dataclass(frozen=True)
+class BallParams:
+    """Ball and its flight: a = g - k_d |v| v + k_m (w x v), dw/dt = -spin_decay * w."""
+
+    radius_m: float = param(ge=0.01, le=0.05)  # ITTF: 40 mm ball
+    mass_kg: float = param(gt=0.0, le=0.01)  # ITTF: 2.7 g
+    gravity_mps2: float = param(ge=9.0, le=10.0)  # magnitude of g, pointing -z
+    k_d: float = param(ge=0.0, le=1.0)  # drag [1/m]; 0.5 C_D rho A / m, about 0.13
+    k_m: float = param(ge=0.0, le=0.05)  # Magnus [1/rad]; a_M = k_m (w x v)
+    spin_decay_per_s: float = param(ge=0.0, le=10.0)  # exponential spin decay rate [1/s]
+
+
+@dataclass(frozen=True)
+class TableParams:
+    """ITTF table; the world origin is the centre of its surface (so the surface is z = 0)."""
+
+    length_m: float = param(gt=0.0, le=5.0)  # along y, 2.74 m
+    width_m: float = param(gt=0.0, le=3.0)  # along x, 1.525 m
+    height_m: float = param(gt=0.0, le=2.0)  # surface above the floor, 0.76 m
+    net_height_m: float = param(gt=0.0, le=0.5)  # top of the net above the surface, 0.1525 m
+    net_overhang_m: float = param(ge=0.0, le=0.5)  # net beyond each side line, 0.1525 m
+    restitution: float = param(gt=0.0, le=1.0)  # normal restitution of the table, 0.88-0.93
+    friction: float = param(ge=0.0, le=2.0)  # Coulomb friction ball-table
+
+
+@dataclass(frozen=True)
+class RacketParams:
+    """Racket rubber: normal restitution as a function of the normal impact speed, friction."""
+
+    # (normal impact speed [m/s], restitution) points, linearly interpolated, held at the ends
+    restitution_table: tuple[tuple[float, float], ...] = param(min_length=1, ge=0.0)
+    friction: float = param(ge=0.0, le=2.0)  # Coulomb friction ball-rubber
+
+    def __post_init__(self) -> None:
+        speeds = [s for s, _ in self.restitution_table]
+        if any(b <= a for a, b in itertools.pairwise(speeds)):
+            raise SchemaError("restitution_table", "increasing impact speeds", speeds)
+        if any(not 0.0 < e <= 1.0 for _, e in self.restitution_table):
+            raise SchemaError("restitution_table", "restitution values in (0, 1]", self.restitution_table)
+
+    def restitution(self, normal_speed_mps: np.ndarray | float) -> np.ndarray | float:
+        """Restitution at the given normal impact speed(s) [m/s]."""
+        speeds, values = zip(*self.restitution_table, strict=True)
+        return np.interp(normal_speed_mps, speeds, values)
+
+
+@dataclass(frozen=True)
+class IntegrationParams:
+    """Fixed-step RK4 integration of the flight with exact event times."""
+
+    dt_s: float = param(gt=0.0, le=0.05)  # RK4 step [s]
+    max_flight_s: float = param(gt=0.0, le=10.0)  # give up a flight after this long [s]
+
+
+@dataclass(frozen=True)
+class PhysicsParams:
+    """All of the physics model, one config section."""
+
+    ball: BallParams
+    table: TableParams
+    racket: RacketParams
+    integration: IntegrationParams
+
+
+@dataclass(frozen=True)
+class BallState:
+    """Ball at time t [s]: position p [m], velocity v [m/s], spin w [rad/s], world frame."""
+
+    t: float
+    p: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+
+    @staticmethod
+    def of(t: float, p, v, w=(0.0, 0.0, 0.0)) -> BallState:
+        return BallState(float(t), np.asarray(p, float), np.asarray(v, float), np.asarray(w, float))

@@ -1,0 +1,21 @@
+"""Predictions the tracker and the planner ask of the flight model."""
+
+from __future__ import annotations
+
+from app.physics.model import BallState, PhysicsParams
+from app.physics.trajectory import Flight, Stop, fly
+
+
+def plane_crossing(
+    state: BallState, physics: PhysicsParams, plane_y: float, bounces_allowed: int = 1
+) -> BallState | None:
+    """The ball where and when it crosses y = plane_y [m] after at most `bounces_allowed`
+    table bounces (the paper's P_rein at the hitting plane); None if it never gets there
+    (net, off the table, a further bounce, time limit)."""
+    flight = fly(state, physics, Stop(plane_y=plane_y, bounces_allowed=bounces_allowed))
+    return flight.state if flight.end == "plane" else None
+
+
+def landing(state: BallState, physics: PhysicsParams) -> Flight:
+    """Flight of a returned ball up to its first table contact ("landed"), or how it failed."""
+    return fly(state, physics, Stop(plane_y=None, bounces_allowed=0))

@@ -1,0 +1,203 @@
+"""Event-driven flight: table bounces, the net, the ball leaving the table, a crossing plane.
+
+Between events the ball flies by fixed RK4 steps (flight.py). Within a step where an event
+function changes sign (z - r for the table, y for the net, y - y_plane for a crossing plane)
+the exact event time is found by secant iteration on partial RK4 steps, the earliest event of
+the step is applied, and the flight goes on from there.
+
+`fly` follows one ball in Python floats; `cross_plane_batch` follows N balls at once in numpy
+arrays with the same events (used for batch prediction and the simulator's many rollouts).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from app.physics.flight import IY, IZ, Coefficients, components, event_time, rk4_step, state_of
+from app.physics.model import BallState, PhysicsParams
+from app.physics.table import bounce, hits_net, on_table
+
+End = Literal["plane", "landed", "net", "off_table", "timeout"]
+END_CODES: tuple[End, ...] = ("plane", "landed", "net", "off_table", "timeout")
+
+
+@dataclass(frozen=True)
+class Stop:
+    """When a flight ends, besides the net, leaving the table and the time limit.
+
+    plane_y: end at the crossing of the plane y = plane_y [m] (None: no such plane).
+    bounces_allowed: table bounces the ball may make; the next table contact ends the flight
+        with "landed" (0: end at the first contact, the landing point of a return).
+    """
+
+    plane_y: float | None = None
+    bounces_allowed: int = 0
+
+
+@dataclass(frozen=True)
+class Flight:
+    """How a flight ended, the ball at that moment, and the ball at each bounce it made.
+
+    For "landed" the state is the ball touching the table (z = radius), before it rebounds.
+    Bounce states hold the incoming (pre-bounce) velocity and spin.
+    """
+
+    end: End
+    state: BallState
+    bounces: tuple[BallState, ...] = field(default=())
+
+
+def fly(state: BallState, physics: PhysicsParams, stop: Stop) -> Flight:
+    """Follow one ball from `state` until an end event."""
+    ball, table = physics.ball, physics.table
+    c = Coefficients.of(ball)
+    r = ball.radius_m
+    h = physics.integration.dt_s
+    s, t = components(state), state.t
+    t_end = state.t + physics.integration.max_flight_s
+    bounces: list[BallState] = []
+    plane = stop.plane_y
+    while t < t_end:
+        s1 = rk4_step(s, h, c)
+        tau, kind = math.inf, ""
+        if s[IZ] >= r > s1[IZ]:
+            tau, kind = event_time(s, s1, h, IZ, r), "table"
+        if s[IY] * s1[IY] < 0.0:
+            tau_net = event_time(s, s1, h, IY, 0.0)
+            if tau_net < tau:
+                tau, kind = tau_net, "net"
+        if plane is not None and (s[IY] - plane) * (s1[IY] - plane) < 0.0:
+            tau_plane = event_time(s, s1, h, IY, plane)
+            if tau_plane < tau:
+                tau, kind = tau_plane, "plane"
+        if not kind:
+            s, t = s1, t + h
+            continue
+        se, te = rk4_step(s, tau, c), t + tau
+        if kind == "plane":
+            return Flight("plane", state_of(te, se), tuple(bounces))
+        if kind == "net":
+            if hits_net(se[0], se[IZ], table, ball):
+                return Flight("net", state_of(te, se), tuple(bounces))
+            s, t = (se[0], 0.0, *se[2:]), te  # exactly on the net plane: the crossing is not seen twice
+            continue
+        contact = state_of(te, se)
+        if not on_table(se[0], se[IY], table):
+            return Flight("off_table", contact, tuple(bounces))
+        if len(bounces) >= stop.bounces_allowed:
+            return Flight("landed", contact, tuple(bounces))
+        bounces.append(contact)
+        v_out, w_out = bounce(contact.v, contact.w, table, ball)
+        s, t = (se[0], se[1], r, *map(float, v_out), *map(float, w_out)), te
+    return Flight("timeout", state_of(t, s), tuple(bounces))
+
+
+@dataclass(frozen=True)
+class BatchFlight:
+    """End of N flights: end code index into END_CODES, time [s], and state (N, 9): p, v, w."""
+
+    end: np.ndarray  # (N,) int, index into END_CODES
+    t: np.ndarray  # (N,) s
+    s: np.ndarray  # (N, 9): x, y, z, vx, vy, vz, wx, wy, wz at the end event
+    bounces: np.ndarray  # (N,) int, bounces made
+
+    def ended(self, end: End) -> np.ndarray:
+        return self.end == END_CODES.index(end)
+
+
+def cross_plane_batch(
+    p: np.ndarray, v: np.ndarray, w: np.ndarray, t0: float, physics: PhysicsParams, stop: Stop
+) -> BatchFlight:
+    """`fly` for N balls at once: p, v, w of shape (N, 3) at time t0 [s], vectorised.
+
+    Every ball takes the same RK4 step; the few balls with an event in that step are taken
+    apart (compacted), moved to their event time and handled, so balls keep their own clocks.
+    """
+    ball = physics.ball
+    c = Coefficients.of(ball)
+    r = ball.radius_m
+    h = physics.integration.dt_s
+    n = len(p)
+    s = [np.ascontiguousarray(col, float) for col in np.concatenate([p, v, w], axis=1).T]  # 9 x (N,)
+    t = np.full(n, float(t0))
+    bounces = np.zeros(n, int)
+    end = np.full(n, END_CODES.index("timeout"))
+    active = np.ones(n, bool)
+    t_end = float(t0) + physics.integration.max_flight_s
+    code = {name: END_CODES.index(name) for name in END_CODES}
+    py = stop.plane_y
+    while active.any():
+        s1 = rk4_step(tuple(s), h, c)
+        checks = [(1, IZ, r, (s[IZ] >= r) & (s1[IZ] < r)), (2, IY, 0.0, s[IY] * s1[IY] < 0.0)]
+        if py is not None:
+            checks.append((3, IY, py, (s[IY] - py) * (s1[IY] - py) < 0.0))
+        event = active & (checks[0][3] | checks[1][3] | (checks[2][3] if py is not None else False))
+        idx = np.flatnonzero(event)
+        a = tuple(x[idx] for x in s)
+        b = tuple(x[idx] for x in s1)
+        plain = active & ~event
+        for k in range(9):
+            s[k] = np.where(plain, s1[k], s[k])
+        t[plain] += h
+        if idx.size:
+            _handle_events(
+                idx,
+                a,
+                b,
+                [(k, comp, target, m[idx]) for k, comp, target, m in checks],
+                s,
+                t,
+                bounces,
+                end,
+                stop,
+                physics,
+                code,
+            )
+            active[end != code["timeout"]] = False
+        active &= t < t_end
+    return BatchFlight(end=end, t=t, s=np.stack(s, axis=1), bounces=bounces)
+
+
+def _handle_events(idx, a, b, checks, s, t, bounces, end, stop: Stop, physics: PhysicsParams, code) -> None:
+    """Move the balls idx (states a -> b over one step) to their earliest event and apply it."""
+    ball, table = physics.ball, physics.table
+    c = Coefficients.of(ball)
+    h = physics.integration.dt_s
+    tau = np.full(idx.size, np.inf)
+    kind = np.zeros(idx.size, int)  # 1 table, 2 net, 3 plane
+    for k, comp, target, mask in checks:
+        if mask.any():
+            with np.errstate(divide="ignore", invalid="ignore"):
+                tk = event_time(a, b, h, comp, target)
+            earlier = mask & (tk < tau)
+            tau[earlier], kind[earlier] = tk[earlier], k
+    se = [np.array(x) for x in rk4_step(a, tau, c)]
+    x, y, z = se[0], se[IY], se[IZ]
+    finish = np.full(idx.size, -1)
+    finish[kind == 3] = code["plane"]
+    net = kind == 2
+    finish[net & hits_net(x, z, table, ball)] = code["net"]
+    se[IY][net] = 0.0  # exactly on the net plane: the crossing is not seen twice
+    contact = kind == 1
+    off = contact & ~on_table(x, y, table)
+    finish[off] = code["off_table"]
+    landed = contact & ~off & (bounces[idx] >= stop.bounces_allowed)
+    finish[landed] = code["landed"]
+    rebound = contact & ~off & ~landed
+    if rebound.any():
+        v_out, w_out = bounce(
+            np.stack(se[3:6], axis=1)[rebound], np.stack(se[6:9], axis=1)[rebound], table, ball
+        )
+        se[IZ][rebound] = ball.radius_m
+        for k in range(3):
+            se[3 + k][rebound], se[6 + k][rebound] = v_out[:, k], w_out[:, k]
+        bounces[idx[rebound]] += 1
+    for k in range(9):
+        s[k][idx] = se[k]
+    t[idx] += tau
+    done = finish >= 0
+    end[idx[done]] = finish[done]

@@ -1,0 +1,215 @@
+"""Typed dataclasses built from plain data (TOML tables, msgpack maps), validated on the way in.
+
+One mechanism serves the config files and the wire messages: `build(cls, data)` checks every
+key against the dataclass's type hints and the bounds declared with `param(...)`, and raises
+one `SchemaError` naming the key path, what was expected and what was found. `to_plain`
+goes back to plain data (dicts, lists, numbers) for TOML or msgpack.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import types
+import typing
+from dataclasses import MISSING, Field, field, fields, is_dataclass
+from typing import Any, Literal, TypeVar, Union, get_args, get_origin
+
+import numpy as np
+
+from app.errors import SchemaError
+
+T = TypeVar("T")
+
+
+class _Text(str):
+    """A description shown as it is in an error (not quoted like a found value)."""
+
+    def __repr__(self) -> str:
+        return str(self)
+
+
+def param(
+    default: Any = MISSING,
+    *,
+    ge: float | None = None,
+    le: float | None = None,
+    gt: float | None = None,
+    lt: float | None = None,
+    length: int | None = None,
+    min_length: int | None = None,
+) -> Any:
+    """A dataclass field with bounds (applied to a number or to each number of a sequence)."""
+    meta = {"ge": ge, "le": le, "gt": gt, "lt": lt, "length": length, "min_length": min_length}
+    if default is MISSING:
+        return field(metadata=meta)
+    if isinstance(default, list | dict):
+        return field(default_factory=lambda: type(default)(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+@functools.cache
+def _init_fields(cls: type) -> tuple[Field, ...]:
+    return tuple(f for f in fields(cls) if f.init)
+
+
+def _join(path: str, key: str | int) -> str:
+    if isinstance(key, int):
+        return f"{path}[{key}]"
+    return f"{path}.{key}" if path else key
+
+
+def build(cls: type[T], data: Any, path: str = "") -> T:
+    """Build dataclass `cls` from a mapping, validating every value; raises SchemaError."""
+    if not isinstance(data, dict):
+        raise SchemaError(path, f"a table of {cls.__name__}", data)
+    hints = _hints(cls)
+    known = _init_fields(cls)
+    names = {f.name for f in known}
+    for key in data:
+        if key not in names:
+            where = _join(path, key) if isinstance(key, str) else path
+            raise SchemaError(where, f"one of the keys {', '.join(sorted(names))}", _Text("an unknown key"))
+    kwargs: dict[str, Any] = {}
+    for f in known:
+        if f.name not in data:
+            if f.default is MISSING and f.default_factory is MISSING:
+                raise SchemaError(
+                    _join(path, f.name), _describe(hints[f.name]), _Text("nothing (missing key)")
+                )
+            continue
+        kwargs[f.name] = _convert(hints[f.name], data[f.name], _join(path, f.name), f.metadata)
+    try:
+        return cls(**kwargs)
+    except SchemaError as err:
+        raise SchemaError(_join(path, err.path), err.expected, err.found) from None
+
+
+def _convert(tp: Any, value: Any, path: str, meta: Any) -> Any:
+    origin = get_origin(tp)
+    if origin is Union or origin is types.UnionType:
+        args = get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _convert(inner[0], value, path, meta)
+    if origin is Literal:
+        choices = get_args(tp)
+        if value not in choices or type(value) is not type(choices[0]):
+            raise SchemaError(path, "one of " + ", ".join(repr(c) for c in choices), value)
+        return value
+    if origin in (tuple, list):
+        return _convert_sequence(tp, origin, value, path, meta)
+    if origin is dict:
+        _key_tp, val_tp = get_args(tp)
+        if not isinstance(value, dict):
+            raise SchemaError(path, "a table", value)
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise SchemaError(path, "string keys", k)
+            out[k] = _convert(val_tp, v, _join(path, k), meta)
+        return out
+    if is_dataclass(tp):
+        return build(tp, value, path)
+    return _convert_scalar(tp, value, path, meta)
+
+
+def _convert_sequence(tp: Any, origin: type, value: Any, path: str, meta: Any) -> Any:
+    if not isinstance(value, list | tuple):
+        raise SchemaError(path, _describe(tp), value)
+    args = get_args(tp)
+    if origin is tuple and args and args[-1] is not Ellipsis:
+        element_types = list(args)
+        if len(value) != len(element_types):
+            raise SchemaError(path, f"{len(element_types)} values", value)
+    else:
+        element_types = [args[0] if args else Any] * len(value)
+    length, min_length = meta.get("length"), meta.get("min_length")
+    if length is not None and len(value) != length:
+        raise SchemaError(path, f"a list of {length} values", value)
+    if min_length is not None and len(value) < min_length:
+        raise SchemaError(path, f"a list of at least {min_length} values", value)
+    items = [
+        _convert(et, v, _join(path, i), meta)
+        for i, (et, v) in enumerate(zip(element_types, value, strict=True))
+    ]
+    return tuple(items) if origin is tuple else items
+
+
+def _convert_scalar(tp: Any, value: Any, path: str, meta: Any) -> Any:
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise SchemaError(path, "true or false", value)
+        return value
+    if tp is int:
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise SchemaError(path, "an integer" + _bounds(meta), value)
+        _check_bounds(value, path, meta)
+        return value
+    if tp is float:
+        if not isinstance(value, int | float) or isinstance(value, bool):
+            raise SchemaError(path, "a number" + _bounds(meta), value)
+        number = float(value)
+        if not math.isfinite(number):
+            raise SchemaError(path, "a finite number", value)
+        _check_bounds(number, path, meta)
+        return number
+    if tp is str:
+        if not isinstance(value, str):
+            raise SchemaError(path, "a string", value)
+        return value
+    if tp is Any:
+        return value
+    raise TypeError(f"schema type {tp!r} at {path} is not supported")
+
+
+def _check_bounds(number: float, path: str, meta: Any) -> None:
+    ge, le, gt, lt = meta.get("ge"), meta.get("le"), meta.get("gt"), meta.get("lt")
+    ok = (
+        (ge is None or number >= ge)
+        and (le is None or number <= le)
+        and (gt is None or number > gt)
+        and (lt is None or number < lt)
+    )
+    if not ok:
+        raise SchemaError(path, "a number" + _bounds(meta), number)
+
+
+def _bounds(meta: Any) -> str:
+    parts = []
+    for key, sign in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
+        if meta.get(key) is not None:
+            parts.append(f"{sign} {meta[key]:g}")
+    return " " + " and ".join(parts) if parts else ""
+
+
+def _describe(tp: Any) -> str:
+    origin = get_origin(tp)
+    if origin in (tuple, list):
+        return "a list"
+    if origin is dict or is_dataclass(tp):
+        return "a table"
+    if origin is Literal:
+        return "one of " + ", ".join(repr(c) for c in get_args(tp))
+    return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(tp, str(tp))
+
+
+def to_plain(value: Any) -> Any:
+    """Dataclasses, tuples and numpy values as dicts, lists and Python numbers."""
+    if is_dataclass(value) and not isinstance(value, type):
+        return {f.name: to_plain(getattr(value, f.name)) for f in fields(value) if f.init}
+    if isinstance(value, dict):
+        return {k: to_plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [to_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value

@@ -1,0 +1,1 @@
+"""Operator tools: the ttbot command, benchmarks, calibration, plots."""
