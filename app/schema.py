@@ -20,6 +20,7 @@ import numpy as np
 from app.errors import SchemaError
 
 T = TypeVar("T")
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1  # integers travel as msgpack int64
 
 
 class _Text(str):
@@ -150,7 +151,9 @@ def _convert_scalar(tp: Any, value: Any, path: str, meta: Any) -> Any:
     if tp is int:
         if not isinstance(value, int) or isinstance(value, bool):
             raise SchemaError(path, "an integer" + _bounds(meta), value)
-        _check_bounds(value, path, meta)
+        if not INT64_MIN <= value <= INT64_MAX:
+            raise SchemaError(path, "a 64-bit integer", value)
+        _check_bounds(value, path, meta, "an integer")
         return value
     if tp is float:
         if not isinstance(value, int | float) or isinstance(value, bool):
@@ -158,7 +161,7 @@ def _convert_scalar(tp: Any, value: Any, path: str, meta: Any) -> Any:
         number = float(value)
         if not math.isfinite(number):
             raise SchemaError(path, "a finite number", value)
-        _check_bounds(number, path, meta)
+        _check_bounds(number, path, meta, "a number")
         return number
     if tp is str:
         if not isinstance(value, str):
@@ -169,7 +172,7 @@ def _convert_scalar(tp: Any, value: Any, path: str, meta: Any) -> Any:
     raise TypeError(f"schema type {tp!r} at {path} is not supported")
 
 
-def _check_bounds(number: float, path: str, meta: Any) -> None:
+def _check_bounds(number: float, path: str, meta: Any, kind: str) -> None:
     ge, le, gt, lt = meta.get("ge"), meta.get("le"), meta.get("gt"), meta.get("lt")
     ok = (
         (ge is None or number >= ge)
@@ -178,7 +181,7 @@ def _check_bounds(number: float, path: str, meta: Any) -> None:
         and (lt is None or number < lt)
     )
     if not ok:
-        raise SchemaError(path, "a number" + _bounds(meta), number)
+        raise SchemaError(path, kind + _bounds(meta), number)
 
 
 def _bounds(meta: Any) -> str:

@@ -1,0 +1,125 @@
+"""The layered config: overlays, --set, and one clear line for each kind of bad config."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from app.config import config_dir, load_config
+from app.config.loader import parse_set
+from app.errors import ConfigError
+
+
+def write(tmp_path: Path, text: str, name: str = "overlay.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_default_config_loads_with_the_itff_table_and_the_paper_frame(cfg):
+    assert cfg.physics.table.length_m == 2.74
+    assert cfg.physics.table.width_m == 1.525
+    assert cfg.mode.name == "cooperative"
+    assert cfg.frames.landing.to_world([0.0, 1.9, 0.4]) == pytest.approx([0.0, 0.75, 0.0], abs=1e-12)
+
+
+def test_every_overlay_in_the_repo_loads():
+    overlays = sorted((config_dir() / "modes").glob("*.toml")) + sorted(
+        (config_dir() / "scenarios").glob("*.toml")
+    )
+    assert len(overlays) >= 3
+    for path in overlays:
+        load_config([path])
+
+
+def test_mode_overlays_toggle_cooperative_and_competitive():
+    assert load_config([config_dir() / "modes" / "competitive.toml"]).mode.name == "competitive"
+    assert load_config([config_dir() / "modes" / "cooperative.toml"]).mode.name == "cooperative"
+
+
+def test_later_overlays_and_set_pairs_win(tmp_path):
+    a = write(tmp_path, "[physics.ball]\nk_d = 0.10\n", "a.toml")
+    b = write(tmp_path, "[physics.ball]\nk_d = 0.11\n", "b.toml")
+    assert load_config([a, b]).physics.ball.k_d == 0.11
+    assert load_config([b, a]).physics.ball.k_d == 0.10
+    assert load_config([a, b], ["physics.ball.k_d=0.12"]).physics.ball.k_d == 0.12
+
+
+def test_set_takes_toml_values_and_bare_strings():
+    assert parse_set("a.b=3") == {"a": {"b": 3}}
+    assert parse_set("a.b=[1, 2]") == {"a": {"b": [1, 2]}}
+    assert parse_set("mode.name=competitive") == {"mode": {"name": "competitive"}}
+
+
+def test_unknown_key_names_the_overlay_file_and_the_key(tmp_path):
+    bad = write(tmp_path, "[physics.ball]\nk_dd = 0.1\n")
+    with pytest.raises(ConfigError) as err:
+        load_config([bad])
+    assert str(err.value).startswith(f"{bad}: physics.ball.k_dd: expected one of the keys ")
+    assert "found an unknown key" in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_wrong_type_names_file_key_expected_and_found(tmp_path):
+    bad = write(tmp_path, '[physics.ball]\nk_d = "fast"\n')
+    with pytest.raises(ConfigError) as err:
+        load_config([bad])
+    assert str(err.value) == f"{bad}: physics.ball.k_d: expected a number >= 0 and <= 1, found 'fast'"
+
+
+def test_out_of_range_value_names_the_bound(tmp_path):
+    bad = write(tmp_path, "[physics.table]\nrestitution = 1.4\n")
+    with pytest.raises(ConfigError) as err:
+        load_config([bad])
+    assert str(err.value) == f"{bad}: physics.table.restitution: expected a number > 0 and <= 1, found 1.4"
+
+
+def test_bad_set_value_is_reported_against_the_command_line():
+    with pytest.raises(ConfigError) as err:
+        load_config([], ["hitting.bounces_allowed=3"])
+    assert str(err.value).startswith("--set: hitting.bounces_allowed: expected an integer >= 0 and <= 1")
+
+
+def test_wrong_choice_and_wrong_list_length(tmp_path):
+    with pytest.raises(ConfigError, match=r"mode.name: expected one of 'cooperative', 'competitive'"):
+        load_config([], ["mode.name=friendly"])
+    with pytest.raises(ConfigError, match=r"frames.landing.translation_m: expected 3 values"):
+        load_config([], ["frames.landing.translation_m=[1.0, 2.0]"])
+
+
+def test_a_bad_element_of_a_list_is_located_by_index():
+    with pytest.raises(ConfigError, match=r"physics.racket.restitution_table\[1\]\[1\]: expected a number"):
+        load_config([], ['physics.racket.restitution_table=[[4.0, 0.8], [7.0, "x"]]'])
+
+
+def test_cross_field_rule_reports_the_key(tmp_path):
+    with pytest.raises(
+        ConfigError, match=r"physics.racket.restitution_table: expected increasing impact speeds"
+    ):
+        load_config([], ["physics.racket.restitution_table=[[7.0, 0.8], [4.0, 0.85]]"])
+
+
+def test_missing_file_and_invalid_toml_are_one_line_each(tmp_path):
+    with pytest.raises(ConfigError, match="expected an existing TOML file, found 'no such file'"):
+        load_config([tmp_path / "nope.toml"])
+    broken = write(tmp_path, "[physics\nk_d = 1\n")
+    with pytest.raises(ConfigError) as err:
+        load_config([broken])
+    assert str(err.value).startswith(f"{broken}: <root>: expected valid TOML")
+
+
+def test_a_missing_key_is_reported_against_the_file_that_lacks_it(tmp_path, monkeypatch):
+    default = (config_dir() / "default.toml").read_text()
+    (tmp_path / "default.toml").write_text(default.replace("k_d = 0.13", ""))
+    monkeypatch.setenv("TTBOT_CONFIG_DIR", str(tmp_path))
+    with pytest.raises(ConfigError) as err:
+        load_config()
+    assert str(err.value) == (
+        f"{tmp_path / 'default.toml'}: physics.ball.k_d: expected a number, found nothing (missing key)"
+    )
+
+
+def test_malformed_set_pair_is_rejected():
+    with pytest.raises(ConfigError, match=r"expected dotted\.key=value"):
+        parse_set("no-equals-sign")

@@ -1,0 +1,198 @@
+"""ZeroMQ plumbing on real sockets: ipc and tcp, slow subscribers, signals, heartbeats."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from dataclasses import replace
+
+import msgpack
+import pytest
+import zmq
+
+from app.bus.messages import BallObservation, Heartbeat
+from services.transport import Loop, Publisher, Subscriber, endpoint
+
+OBS = BallObservation(t=1.0, p=(0.0, 1.0, 0.3), cameras=("ca", "cb"), residual_px=0.2, t_capture=1.0)
+
+
+@pytest.fixture
+def ctx():
+    context = zmq.Context()
+    yield context
+    context.term()
+
+
+def receive_until(sub: Subscriber, count: int, timeout_s: float = 5.0) -> list:
+    got: list = []
+    deadline = time.monotonic() + timeout_s
+    while len(got) < count and time.monotonic() < deadline:
+        if sub.socket.poll(50):
+            got += sub.receive()
+    return got
+
+
+def publish_until_received(pub: Publisher, sub: Subscriber, msg, timeout_s: float = 5.0) -> list:
+    """Beat the slow joiner: publish until the subscriber has seen something."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        pub.publish(msg)
+        got = receive_until(sub, 1, 0.05)
+        if got:
+            return got
+    return []
+
+
+@pytest.mark.parametrize("scheme", ["ipc", "tcp"])
+def test_messages_arrive_stamped_in_order_over_ipc_and_tcp(ctx, tmp_path, scheme):
+    address = f"ipc://{tmp_path}/t.pub" if scheme == "ipc" else "tcp://127.0.0.1:*"
+    pub = Publisher(ctx, address, "capture", sndhwm=1000)
+    sub = Subscriber(ctx, [pub.address], ["ball.observation"], rcvhwm=1000)
+    try:
+        assert publish_until_received(pub, sub, OBS)
+        for i in range(50):
+            pub.publish(replace(OBS, t=2.0 + i))
+        got = receive_until(sub, 50)
+        assert [m.t for m in got] == [2.0 + i for i in range(50)]
+        assert all(m.src == "capture" for m in got)
+        seqs = [m.seq for m in got]
+        assert seqs == list(range(seqs[0], seqs[0] + 50))
+    finally:
+        pub.close()
+        sub.close()
+
+
+def test_subscriber_gets_only_its_topics_and_counts_malformed_frames(ctx, tmp_path):
+    raw = ctx.socket(zmq.PUB)
+    raw.bind(f"ipc://{tmp_path}/raw.pub")
+    sub = Subscriber(ctx, [f"ipc://{tmp_path}/raw.pub"], ["ball.observation"], rcvhwm=100)
+    pub = Publisher(ctx, f"ipc://{tmp_path}/ok.pub", "x", sndhwm=100)
+    sub.socket.connect(pub.address)
+    try:
+        assert publish_until_received(pub, sub, OBS)
+        deadline = time.monotonic() + 5
+        received = []
+        while len(sub.decoder.dropped) < 2 and time.monotonic() < deadline:
+            raw.send_multipart([b"ball.observation", b"\xc1not msgpack"])
+            raw.send_multipart([b"ball.observation", msgpack.packb({"_v": 1, "_topic": "ball.observation"})])
+            pub.publish(Heartbeat(service="x", t=1.0, state="running", counters={}))  # not subscribed
+            pub.publish(OBS)
+            time.sleep(0.01)
+            received += sub.receive()
+        assert sub.decoder.dropped["malformed"] >= 1
+        assert sub.decoder.dropped["invalid"] >= 1
+        assert received and all(replace(m, seq=0, src="") == OBS for m in received)  # only good ones
+    finally:
+        raw.close(0)
+        pub.close()
+        sub.close()
+
+
+def test_a_subscriber_that_never_reads_does_not_block_the_publisher(ctx, tmp_path):
+    pub = Publisher(ctx, f"ipc://{tmp_path}/fast.pub", "capture", sndhwm=10)
+    sub = Subscriber(ctx, [pub.address], ["ball.observation"], rcvhwm=10)
+    try:
+        publish_until_received(pub, sub, OBS)
+        start = time.monotonic()
+        for _ in range(20_000):
+            pub.publish(OBS)
+        assert time.monotonic() - start < 30  # it returns at all: a blocked PUB never would
+        assert pub.sent + pub.dropped >= 20_000
+        assert len(sub.receive()) < 20_000  # the slow subscriber lost messages instead
+    finally:
+        pub.close()
+        sub.close()
+
+
+def test_latest_keeps_only_the_newest_message_per_topic(ctx, tmp_path):
+    pub = Publisher(ctx, f"ipc://{tmp_path}/p.pub", "tracker", sndhwm=100)
+    sub = Subscriber(ctx, [pub.address], ["ball.observation"], rcvhwm=100)
+    try:
+        publish_until_received(pub, sub, OBS)
+        for i in range(10):
+            pub.publish(replace(OBS, t=100.0 + i))
+        time.sleep(0.2)
+        assert sub.latest()["ball.observation"].t == 109.0
+    finally:
+        pub.close()
+        sub.close()
+
+
+def test_loop_runs_handlers_and_timers_and_stops_from_another_thread(ctx, tmp_path):
+    pub = Publisher(ctx, f"ipc://{tmp_path}/h.pub", "svc", sndhwm=100)
+    sub = Subscriber(ctx, [pub.address], ["ball.observation"], rcvhwm=100)
+    loop = Loop(handle_signals=False)
+    got: list = []
+    ticks: list[float] = []
+    loop.on_readable(sub.socket, lambda: got.extend(sub.receive()))
+    loop.every(0.02, lambda: (ticks.append(time.monotonic()), pub.publish(OBS)))
+    threading.Timer(1.0, loop.stop).start()
+    start = time.monotonic()
+    loop.run()
+    loop.close()
+    pub.close()
+    sub.close()
+    assert 0.9 < time.monotonic() - start < 3.0
+    assert len(ticks) >= 20
+    assert got
+
+
+SERVICE = textwrap.dedent(
+    """
+    import sys, time, zmq
+    from app.bus.messages import Heartbeat
+    from services.transport import Loop, Publisher
+    ctx = zmq.Context()
+    pub = Publisher(ctx, sys.argv[1], "demo", sndhwm=10)
+    loop = Loop()
+    reloads = []
+    loop.every(0.05, lambda: pub.publish(Heartbeat(service="demo", t=time.time(), state="running",
+                                                  counters={"reloads": len(reloads)})))
+    try:
+        loop.run(on_reload=lambda: reloads.append(1))
+    finally:
+        loop.close(); pub.close(); ctx.term()
+    print("stopped cleanly after", len(reloads), "reload(s)")
+    """
+)
+
+
+def test_a_service_process_beats_reloads_on_sighup_and_stops_cleanly_on_sigterm(ctx, tmp_path):
+    address = f"ipc://{tmp_path}/svc.pub"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SERVICE, address],
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": os.getcwd()},
+    )
+    sub = Subscriber(ctx, [address], ["sys.heartbeat"], rcvhwm=100)
+    try:
+        beats = receive_until(sub, 3, timeout_s=20)
+        assert len(beats) == 3 and all(b.service == "demo" for b in beats)
+        proc.send_signal(signal.SIGHUP)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            beats = receive_until(sub, 1, 0.2)
+            if beats and beats[-1].counters["reloads"] == 1:
+                break
+        assert beats[-1].counters["reloads"] == 1
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=10)
+    finally:
+        sub.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0
+    assert "stopped cleanly after 1 reload(s)" in out
+
+
+def test_runtime_dir_placeholder_is_filled_from_the_environment(cfg, tmp_path, monkeypatch):
+    monkeypatch.setenv("RUNTIME_DIRECTORY", str(tmp_path / "run"))
+    assert endpoint(cfg.bus.endpoints["tracker"], cfg.bus) == f"ipc://{tmp_path}/run/tracker.pub"
+    assert (tmp_path / "run").is_dir()
+    assert endpoint("tcp://127.0.0.1:5555", cfg.bus) == "tcp://127.0.0.1:5555"
