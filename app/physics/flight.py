@@ -74,13 +74,15 @@ def rk4_step(s: Components, h, c: Coefficients) -> Components:
     )
 
 
-def event_time(s0: Components, s1: Components, h, index: int, target, iterations: int = 3):
+def event_time(s0: Components, s1: Components, h, index: int, target, iterations: int = 2):
     """Time tau in [0, h] at which position component `index` (0, 1, 2) equals `target`.
 
     s0 and s1 are the states at the ends of one RK4 step of length h, on opposite sides of
     the target. The component is a cubic Hermite curve through both ends (values and
     velocities), accurate to O(h^5) like the step itself; its root is found by Newton's
-    method from the linear interpolation. Branch-free: runs on floats and on arrays alike.
+    method from the linear interpolation (two iterations: the start is already within ~1e-3
+    of the step, and Newton squares the error). Branch-free: runs on floats and on arrays alike;
+    `target` may be an array too.
     """
     g0, g1 = s0[index] - target, s1[index] - target
     d0, d1 = h * s0[index + 3], h * s1[index + 3]

@@ -23,6 +23,7 @@ from app.physics.table import bounce, hits_net, on_table
 
 End = Literal["plane", "landed", "net", "off_table", "timeout"]
 END_CODES: tuple[End, ...] = ("plane", "landed", "net", "off_table", "timeout")
+_CODE = {name: i for i, name in enumerate(END_CODES)}
 
 
 @dataclass(frozen=True)
@@ -114,69 +115,93 @@ def cross_plane_batch(
 ) -> BatchFlight:
     """`fly` for N balls at once: p, v, w of shape (N, 3) at time t0 [s], vectorised.
 
-    Every ball takes the same RK4 step; the few balls with an event in that step are taken
-    apart (compacted), moved to their event time and handled, so balls keep their own clocks.
+    Every ball of the working set takes the same RK4 step; the few with an event in that step
+    are moved to their event time instead and handled, so balls keep their own clocks. A ball
+    that ends is written to the result at once.
     """
-    ball = physics.ball
-    c = Coefficients.of(ball)
-    r = ball.radius_m
+    c = Coefficients.of(physics.ball)
+    r = physics.ball.radius_m
     h = physics.integration.dt_s
     n = len(p)
-    s = [np.ascontiguousarray(col, float) for col in np.concatenate([p, v, w], axis=1).T]  # 9 x (N,)
-    t = np.full(n, float(t0))
-    bounces = np.zeros(n, int)
-    end = np.full(n, END_CODES.index("timeout"))
-    active = np.ones(n, bool)
+    out = BatchFlight(
+        end=np.full(n, END_CODES.index("timeout")),
+        t=np.full(n, float(t0)),
+        s=np.concatenate([p, v, w], axis=1).astype(float),
+        bounces=np.zeros(n, int),
+    )
+    work = _Work(np.arange(n), list(out.s.T.copy()), out.t.copy(), out.bounces.copy(), np.ones(n, bool))
     t_end = float(t0) + physics.integration.max_flight_s
-    code = {name: END_CODES.index(name) for name in END_CODES}
     py = stop.plane_y
-    while active.any():
-        s1 = rk4_step(tuple(s), h, c)
-        checks = [(1, IZ, r, (s[IZ] >= r) & (s1[IZ] < r)), (2, IY, 0.0, s[IY] * s1[IY] < 0.0)]
-        if py is not None:
-            checks.append((3, IY, py, (s[IY] - py) * (s1[IY] - py) < 0.0))
-        event = active & (checks[0][3] | checks[1][3] | (checks[2][3] if py is not None else False))
-        idx = np.flatnonzero(event)
+    while work.rows.size:
+        s, s1 = work.s, rk4_step(tuple(work.s), h, c)
+        table_hit = (s[IZ] >= r) & (s1[IZ] < r)
+        net_pass = s[IY] * s1[IY] < 0.0
+        plane_pass = (s[IY] - py) * (s1[IY] - py) < 0.0 if py is not None else np.zeros_like(net_pass)
+        idx = np.flatnonzero(work.alive & (table_hit | net_pass | plane_pass))
         a = tuple(x[idx] for x in s)
         b = tuple(x[idx] for x in s1)
-        plain = active & ~event
-        for k in range(9):
-            s[k] = np.where(plain, s1[k], s[k])
-        t[plain] += h
+        t_start = work.t[idx]
+        work.s, work.t = list(s1), work.t + h
+        ended = np.zeros(work.rows.size, bool)
         if idx.size:
-            _handle_events(
-                idx,
-                a,
-                b,
-                [(k, comp, target, m[idx]) for k, comp, target, m in checks],
-                s,
-                t,
-                bounces,
-                end,
-                stop,
-                physics,
-                code,
-            )
-            active[end != code["timeout"]] = False
-        active &= t < t_end
-    return BatchFlight(end=end, t=t, s=np.stack(s, axis=1), bounces=bounces)
+            masks = (table_hit[idx], net_pass[idx], plane_pass[idx])
+            ended[idx] = _handle_events(idx, a, b, t_start, masks, work, out, stop, physics)
+        late = work.alive & ~ended & (work.t >= t_end)
+        if late.any():
+            out.s[work.rows[late]] = np.stack([x[late] for x in work.s], axis=1)
+            out.t[work.rows[late]], out.bounces[work.rows[late]] = work.t[late], work.bounces[late]
+        work.keep(~(ended | late))
+    return out
 
 
-def _handle_events(idx, a, b, checks, s, t, bounces, end, stop: Stop, physics: PhysicsParams, code) -> None:
-    """Move the balls idx (states a -> b over one step) to their earliest event and apply it."""
+@dataclass
+class _Work:
+    """The working set: indices into the result, components, clocks, bounces, still flying.
+
+    Balls that ended stay in the arrays (stepped but ignored) until half have ended: then the
+    set is compacted, since numpy's cost is per call and a copy only pays when it halves them.
+    """
+
+    rows: np.ndarray
+    s: list[np.ndarray]
+    t: np.ndarray
+    bounces: np.ndarray
+    alive: np.ndarray
+
+    def keep(self, alive: np.ndarray) -> None:
+        self.alive &= alive
+        if 2 * np.count_nonzero(self.alive) <= self.alive.size:
+            keep = self.alive
+            self.rows, self.t, self.bounces = self.rows[keep], self.t[keep], self.bounces[keep]
+            self.s = [x[keep] for x in self.s]
+            self.alive = np.ones(self.rows.size, bool)
+
+
+def _handle_events(
+    idx, a, b, t_start, masks, work: _Work, out: BatchFlight, stop: Stop, physics
+) -> np.ndarray:
+    """Move the balls idx (states a -> b over one step) to their earliest event and apply it.
+
+    Returns which of them ended; their final state goes into `out`.
+    """
     ball, table = physics.ball, physics.table
     c = Coefficients.of(ball)
     h = physics.integration.dt_s
+    table_hit, net_pass, plane_pass = masks
     tau = np.full(idx.size, np.inf)
     kind = np.zeros(idx.size, int)  # 1 table, 2 net, 3 plane
-    for k, comp, target, mask in checks:
-        if mask.any():
-            with np.errstate(divide="ignore", invalid="ignore"):
-                tk = event_time(a, b, h, comp, target)
-            earlier = mask & (tk < tau)
-            tau[earlier], kind[earlier] = tk[earlier], k
-    se = [np.array(x) for x in rk4_step(a, tau, c)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if table_hit.any():
+            tau = np.where(table_hit, event_time(a, b, h, IZ, ball.radius_m), np.inf)
+            kind[table_hit] = 1
+        for k, mask, target in ((2, net_pass, 0.0), (3, plane_pass, stop.plane_y)):
+            if mask.any():
+                tk = event_time(a, b, h, IY, target)
+                earlier = mask & (tk < tau)
+                tau[earlier], kind[earlier] = tk[earlier], k
+    se = list(rk4_step(a, tau, c))  # fresh arrays: safe to edit in place
     x, y, z = se[0], se[IY], se[IZ]
+    code = _CODE
     finish = np.full(idx.size, -1)
     finish[kind == 3] = code["plane"]
     net = kind == 2
@@ -185,7 +210,7 @@ def _handle_events(idx, a, b, checks, s, t, bounces, end, stop: Stop, physics: P
     contact = kind == 1
     off = contact & ~on_table(x, y, table)
     finish[off] = code["off_table"]
-    landed = contact & ~off & (bounces[idx] >= stop.bounces_allowed)
+    landed = contact & ~off & (work.bounces[idx] >= stop.bounces_allowed)
     finish[landed] = code["landed"]
     rebound = contact & ~off & ~landed
     if rebound.any():
@@ -195,9 +220,12 @@ def _handle_events(idx, a, b, checks, s, t, bounces, end, stop: Stop, physics: P
         se[IZ][rebound] = ball.radius_m
         for k in range(3):
             se[3 + k][rebound], se[6 + k][rebound] = v_out[:, k], w_out[:, k]
-        bounces[idx[rebound]] += 1
+        work.bounces[idx[rebound]] += 1
     for k in range(9):
-        s[k][idx] = se[k]
-    t[idx] += tau
+        work.s[k][idx] = se[k]
+    work.t[idx] = t_start + tau
     done = finish >= 0
-    end[idx[done]] = finish[done]
+    rows = work.rows[idx[done]]
+    out.end[rows], out.t[rows], out.bounces[rows] = finish[done], work.t[idx[done]], work.bounces[idx[done]]
+    out.s[rows] = np.stack([x[done] for x in se], axis=1)
+    return done

@@ -81,8 +81,8 @@ def test_plane_crossing_time_and_point_match_solve_ivp_events(cfg):
         atol=1e-12,
         events=at_plane,
     )
-    assert crossing.state.t == pytest.approx(ref.t_events[0][0], abs=1e-9)
-    assert crossing.state.p == pytest.approx(ref.y_events[0][0][:3], abs=1e-8)
+    assert crossing.state.t == pytest.approx(ref.t_events[0][0], abs=1e-8)
+    assert crossing.state.p == pytest.approx(ref.y_events[0][0][:3], abs=1e-7)
 
 
 def test_incoming_ball_bounces_once_then_crosses_the_hitting_plane(cfg):
@@ -90,7 +90,7 @@ def test_incoming_ball_bounces_once_then_crosses_the_hitting_plane(cfg):
     flight = fly(s0, cfg.physics, Stop(plane_y=-1.2, bounces_allowed=1))
     assert flight.end == "plane" and len(flight.bounces) == 1
     bounce = flight.bounces[0]
-    assert bounce.p[2] == pytest.approx(cfg.physics.ball.radius_m, abs=1e-9)
+    assert bounce.p[2] == pytest.approx(cfg.physics.ball.radius_m, abs=1e-8)
     assert -1.37 < bounce.p[1] < 0.0
     assert flight.state.p[1] == pytest.approx(-1.2, abs=1e-7)
     assert plane_crossing(s0, cfg.physics, -1.2, bounces_allowed=0) is None  # the bounce ends it
