@@ -136,8 +136,9 @@ def _convert_sequence(tp: Any, origin: type, value: Any, path: str, meta: Any) -
         raise SchemaError(path, f"a list of {length} values", value)
     if min_length is not None and len(value) < min_length:
         raise SchemaError(path, f"a list of at least {min_length} values", value)
+    bounds = {k: meta.get(k) for k in ("ge", "le", "gt", "lt")}  # lengths apply to this level only
     items = [
-        _convert(et, v, _join(path, i), meta)
+        _convert(et, v, _join(path, i), bounds)
         for i, (et, v) in enumerate(zip(element_types, value, strict=True))
     ]
     return tuple(items) if origin is tuple else items

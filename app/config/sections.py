@@ -8,6 +8,8 @@ from typing import Literal
 from app.frames import Transform
 from app.physics.model import PhysicsParams
 from app.schema import param
+from app.sim.world import ExperimentConfig, WorldConfig
+from app.strategy.planner import StrategyConfig
 
 Mode = Literal["cooperative", "competitive"]
 
@@ -76,6 +78,9 @@ class Config:
     frames: FramesConfig
     physics: PhysicsParams
     hitting: HittingConfig
+    strategy: StrategyConfig
+    world: WorldConfig
+    experiment: ExperimentConfig
     bus: BusConfig
     paths: PathsConfig
     sim: SimConfig

@@ -1,0 +1,136 @@
+"""The paper's experiment (section 5) in the simulated world.
+
+An offline phase (no compensation) fills the memory; then each condition (none, y, xy, full)
+returns the same kind of incoming balls to the same target. The noise floor is the spread of
+`none` when the planner knows the world's own physics but still sees the ball only through
+perception: what no learning can beat.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from app.config.sections import Config
+from app.physics.model import PhysicsParams
+from app.sim.ball_states import BallStates
+from app.sim.world import World
+from app.strategy.dwa import Estimate
+from app.strategy.learning import Learner
+from app.strategy.memory import Memory, ReturnRecord
+from app.strategy.planner import Planner, Refusal, nominal_landing
+
+
+@dataclass
+class Condition:
+    """Landing points (landing frame Y, Z) [m] of one condition and how many hit the half."""
+
+    target_yz: np.ndarray
+    attempts: int = 0
+    hits: int = 0
+    landed_yz: list[np.ndarray] = field(default_factory=list)
+    estimates: list[Estimate] = field(default_factory=list)
+    refusals: dict[str, int] = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        y = np.array([p[0] for p in self.landed_yz]) if self.landed_yz else np.array([np.nan])
+        return {
+            "n": self.attempts,
+            "mean_y": float(np.mean(y)),
+            "std_y": float(np.std(y)),
+            "mean_error": float(abs(np.mean(y) - self.target_yz[0])),
+            "hit_rate": self.hits / self.attempts if self.attempts else 0.0,
+        }
+
+
+@dataclass
+class ExperimentResult:
+    floor: Condition
+    conditions: dict[str, Condition]
+    memory_size: int
+
+    def summary(self) -> dict:
+        return {
+            "floor_std_y": self.floor.summary()["std_y"],
+            "conditions": {name: c.summary() for name, c in self.conditions.items()},
+        }
+
+
+class Session:
+    """The world, a planner on some physics, its memory, and a stream of incoming balls."""
+
+    def __init__(self, cfg: Config, balls: BallStates, planning: PhysicsParams, seed: int) -> None:
+        self.cfg = cfg
+        self.balls = balls
+        self.world = World(cfg.physics, cfg.world)
+        self.planning = planning
+        self.learner = Learner(Memory(":memory:"), cfg.strategy.learning)
+        self.planner = Planner(cfg.strategy, planning, cfg.frames.landing, self.learner)
+        self.rng = np.random.default_rng(seed)
+
+    def _incoming(self):
+        while True:
+            i = int(self.rng.integers(len(self.balls)))
+            true = self.world.incoming(
+                self.balls.state(i), self.cfg.hitting.plane_y_m, self.cfg.hitting.bounces_allowed
+            )
+            if true is not None:
+                return true
+
+    def play(self, law: str, cond: Condition) -> None:
+        """One return under `law`, recorded in `cond` and (if it was observed) in the memory."""
+        true = self._incoming()
+        seen = self.world.perceive(true, self.rng)
+        plan = self.planner.plan(seen, self.cfg.mode, cid=self.cfg.experiment.cid, law=law)
+        cond.attempts += 1
+        if isinstance(plan, Refusal):
+            cond.refusals[plan.reason] = cond.refusals.get(plan.reason, 0) + 1
+            return
+        out = self.world.execute(true, plan.racket, self.rng)
+        cond.hits += out.on_opponent_half
+        cond.estimates.append(plan.estimate)
+        if out.end not in ("landed", "off_table"):
+            return  # into the net: no landing point to learn from
+        cond.landed_yz.append(self.cfg.frames.landing.from_world([*out.landed_xy, 0.0])[1:])
+        expected = nominal_landing(seen, plan.racket, self.planning)
+        if expected is None:
+            return
+        self.learner.add(
+            ReturnRecord(
+                t=true.t,
+                p_rein=seen.p,
+                v_rein=seen.v,
+                w_rein=seen.w,
+                target_xy=plan.target_xy,
+                v_out=plan.v_out,
+                dv_out=plan.dv_out,
+                landed_xy=out.observed_xy,
+                residual_xy=out.observed_xy - expected,
+            )
+        )
+
+
+def run_experiment(cfg: Config, balls: BallStates) -> ExperimentResult:
+    """The protocol of cfg.experiment: offline phase, each condition, and the noise floor."""
+    exp = cfg.experiment
+    target_yz = Planner(cfg.strategy, cfg.physics, cfg.frames.landing).target(cfg.mode, exp.cid, None)[1]
+    session = Session(cfg, balls, cfg.physics, exp.seed)
+    offline = Condition(target_yz)
+    for _ in range(exp.offline_returns):
+        session.play("none", offline)
+    conditions = {}
+    for law in exp.conditions:
+        conditions[law] = Condition(target_yz)
+        for _ in range(exp.returns_per_condition):
+            session.play(law, conditions[law])
+    floor_session = Session(cfg, balls, session.world.physics, exp.seed + 1)
+    floor = Condition(target_yz)
+    for _ in range(exp.returns_per_condition):
+        floor_session.play("none", floor)
+    return ExperimentResult(floor, conditions, len(session.learner.memory))
+
+
+def with_world(cfg: Config, **changes) -> Config:
+    """The config with some world settings changed (for robustness sweeps)."""
+    return replace(cfg, world=replace(cfg.world, **changes))

@@ -1,0 +1,117 @@
+"""The simulated world the strategy is evaluated in: a real robot's errors, each from a cause.
+
+Systematic (scenario TOML): the true drag and Magnus coefficients differ from the nominal
+ones; the incoming balls carry the real spins of the data set; the true rubber's restitution
+falls with the normal impact speed as measured on real rackets while the nominal model may
+take it constant; the table's restitution; a bias of the racket attitude.
+Random: perception noise on P_rein, motion noise on the executed racket velocity and
+attitude, noise on the observed landing point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from app.physics.model import BallState, PhysicsParams
+from app.physics.prediction import landing, plane_crossing
+from app.physics.racket import RacketCommand, hit
+from app.schema import param
+from app.strategy.learning import Law
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """How the true world differs from the planner's nominal model."""
+
+    k_d_scale: float = param(gt=0.0, le=3.0)  # true drag = nominal * scale
+    k_m_scale: float = param(ge=0.0, le=3.0)  # true Magnus = nominal * scale
+    table_restitution_scale: float = param(gt=0.0, le=1.2)
+    racket_friction_scale: float = param(ge=0.0, le=3.0)
+    # the true rubber: [normal impact speed m/s, restitution] points (measured on real rackets)
+    racket_restitution_table: tuple[tuple[float, float], ...] = param(min_length=1, ge=0.0)
+    racket_bias_deg: tuple[float, float] = param(ge=-20.0, le=20.0)  # attitude bias about x, about z
+    perception_sigma_p_m: float = param(ge=0.0, le=0.1)  # noise on the perceived P_rein position
+    perception_sigma_v_mps: float = param(ge=0.0, le=1.0)  # noise on the perceived velocity
+    perceive_spin: bool  # the tracker estimates spin (else the planner sees none)
+    perception_sigma_w_radps: float = param(ge=0.0, le=200.0)  # noise on the spin estimate
+    motion_sigma_speed: float = param(ge=0.0, le=0.5)  # relative noise on the racket speed
+    motion_sigma_attitude_deg: float = param(ge=0.0, le=10.0)  # noise on the racket attitude
+    landing_sigma_m: float = param(ge=0.0, le=0.1)  # noise on the observed landing point
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """The paper's protocol (section 5) in simulation."""
+
+    seed: int = param(ge=0)
+    offline_returns: int = param(ge=0, le=100_000)  # no compensation, filling the memory
+    returns_per_condition: int = param(ge=1, le=100_000)
+    conditions: tuple[Law, ...] = param(min_length=1)
+    cid: float = param(ge=0.3678794, le=1.0)  # the target's index (paper: 0.6065, Y = 1.6 m)
+
+
+def true_physics(nominal: PhysicsParams, cfg: WorldConfig) -> PhysicsParams:
+    """The world's own physics: the nominal model with the scenario's deviations."""
+    ball = replace(nominal.ball, k_d=nominal.ball.k_d * cfg.k_d_scale, k_m=nominal.ball.k_m * cfg.k_m_scale)
+    table = replace(
+        nominal.table, restitution=min(1.0, nominal.table.restitution * cfg.table_restitution_scale)
+    )
+    racket = replace(
+        nominal.racket,
+        restitution_table=cfg.racket_restitution_table,
+        friction=nominal.racket.friction * cfg.racket_friction_scale,
+    )
+    return replace(nominal, ball=ball, table=table, racket=racket)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What the world did with a stroke: the ball's end, the true and observed landing point."""
+
+    end: str  # "landed" (on the table), "off_table", "net", "timeout"
+    landed_xy: np.ndarray  # where the ball met the table's plane (true) [m]
+    observed_xy: np.ndarray  # what the landing cameras report [m]
+
+    @property
+    def on_opponent_half(self) -> bool:
+        return self.end == "landed" and self.landed_xy[1] > 0.0
+
+
+class World:
+    """The true world: flies incoming balls, perceives them, executes strokes."""
+
+    def __init__(self, nominal: PhysicsParams, cfg: WorldConfig) -> None:
+        self.cfg = cfg
+        self.physics = true_physics(nominal, cfg)
+        bias = np.radians(cfg.racket_bias_deg)
+        self._bias = Rotation.from_euler("xz", bias)
+
+    def incoming(self, state: BallState, plane_y: float, bounces_allowed: int) -> BallState | None:
+        """The true ball at the hitting plane, or None if it never gets there."""
+        return plane_crossing(state, self.physics, plane_y, bounces_allowed)
+
+    def perceive(self, true_state: BallState, rng: np.random.Generator) -> BallState:
+        """The tracker's P_rein: the true state with perception noise (spin only if estimated)."""
+        c = self.cfg
+        p = true_state.p + rng.normal(0.0, c.perception_sigma_p_m, 3) * np.array([1.0, 0.0, 1.0])
+        v = true_state.v + rng.normal(0.0, c.perception_sigma_v_mps, 3)
+        w = true_state.w + rng.normal(0.0, c.perception_sigma_w_radps, 3) if c.perceive_spin else np.zeros(3)
+        return BallState(true_state.t, p, v, w)
+
+    def execute(self, true_state: BallState, racket: RacketCommand, rng: np.random.Generator) -> Outcome:
+        """Strike the true ball with the racket as the arm really moves it, fly the return."""
+        c = self.cfg
+        noise = Rotation.from_rotvec(rng.normal(0.0, np.radians(c.motion_sigma_attitude_deg), 3))
+        turn = (noise * self._bias).as_matrix()
+        executed = RacketCommand(
+            normal=turn @ racket.normal,
+            velocity=(1.0 + rng.normal(0.0, c.motion_sigma_speed)) * (turn @ racket.velocity),
+        )
+        v_out, w_out = hit(true_state.v, true_state.w, executed, self.physics.racket, self.physics.ball)
+        flight = landing(BallState(true_state.t, true_state.p, v_out, w_out), self.physics)
+        landed = flight.state.p[:2].copy()
+        observed = landed + rng.normal(0.0, c.landing_sigma_m, 2)
+        return Outcome(flight.end, landed, observed)

@@ -1,0 +1,1 @@
+"""Strategy engine: landing-point designation (Cid), return planning, learning-based landing control."""

@@ -1,0 +1,185 @@
+"""Learning-based landing control (paper section 4): features, the estimator, the laws.
+
+The query q is the paper's [P_rein, P_d]: the perceived ball at the hitting plane
+(p_x, p_z, v_x, v_y, v_z) and the designated point (x, y), optionally with the tracker's spin
+estimate, and the correction dV_out itself. The estimate dP^ is the nominal model's expected
+landing residual there. The residual depends on the stroke (a rubber whose restitution falls
+with impact speed errs differently for a slower stroke), so records made under compensation
+differ from those made without: with use_correction the planner solves dV_out = law(dP^(q(dV_out)))
+as a damped fixed point, and the memory tells the strokes apart. A half-life (in returns)
+can also let older records fade when the world drifts.
+
+Control laws (V_out: nominal outgoing velocity, dt_re: the return's flight time to the table):
+    none:  no correction
+    y:     V'_outy = V_outy - k_vy dP^_y / dt_re                            (paper, first experiment)
+    xy:    V_outy and the vertical V_outz corrected together in the ratio k_vy : k_vz (paper,
+           second experiment), the step scaled so the nominal model's landing Jacobian J
+           cancels dP^_y (the paper tuned the gains by hand; this keeps them right in any world)
+    full:  dV = -k_full J^+ dP^  (least squares through J, both table axes)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from app.schema import param
+from app.strategy.dwa import DwaEstimator, DwaSettings, Estimate
+from app.strategy.memory import Memory, ReturnRecord
+
+Law = Literal["none", "y", "xy", "full"]
+BASE_FEATURES = ("p_x", "p_z", "v_x", "v_y", "v_z", "target_x", "target_y")
+SPIN_FEATURES = ("w_x", "w_y", "w_z")
+CORRECTION_FEATURES = ("dv_x", "dv_y", "dv_z")
+ALL_FEATURES = BASE_FEATURES + SPIN_FEATURES + CORRECTION_FEATURES
+REFINE_ITERATIONS = 4  # Gauss-Newton refinements of a large correction
+REFINE_TOL_M = 1e-4
+
+
+@dataclass(frozen=True)
+class LearningConfig:
+    """The memory, the estimator and the control law."""
+
+    law: Law
+    k_vy: float = param(ge=0.0, le=5.0)  # gain of the y law and the V_outy share of xy
+    k_vz: float = param(ge=0.0, le=5.0)  # the vertical share of the xy law
+    k_full: float = param(ge=0.0, le=2.0)  # gain of the full law
+    min_confidence: float = param(ge=0.0, le=1.0)  # below this, no compensation
+    use_spin: bool  # add the tracker's spin estimate to q
+    use_correction: bool  # add the correction dV_out to q: the residual depends on the stroke
+    memory_file: str  # SQLite file, relative to paths.data_dir
+    estimator_order: int = param(ge=0, le=1)  # 0: DWA (paper); 1: locally weighted linear
+    bandwidth: Literal["knn", "fixed"]
+    k_neighbours: int = param(ge=1, le=10_000)
+    bandwidth_factor: float = param(gt=1.0, le=10.0)
+    fixed_radius: float = param(gt=0.0)  # in standardised units
+    fallback: Literal["zero", "global_mean"]
+    confidence_half: float = param(gt=0.0)
+    ridge: float = param(ge=0.0)
+    half_life_returns: float = param(ge=0.0)  # older records weigh less (0: never forget)
+    feature_weights: tuple[float, ...] = param(length=13, ge=0.0)  # one per ALL_FEATURES
+    feature_floor: tuple[float, ...] = param(length=13, gt=0.0)  # smallest scale of each feature
+
+    def settings(self) -> DwaSettings:
+        return DwaSettings(
+            order=self.estimator_order,
+            bandwidth=self.bandwidth,
+            k_neighbours=self.k_neighbours,
+            bandwidth_factor=self.bandwidth_factor,
+            fixed_radius=self.fixed_radius,
+            fallback=self.fallback,
+            confidence_half=self.confidence_half,
+            ridge=self.ridge,
+            half_life=self.half_life_returns,
+        )
+
+
+def features_of(cfg: LearningConfig) -> tuple[str, ...]:
+    return (
+        BASE_FEATURES
+        + (SPIN_FEATURES if cfg.use_spin else ())
+        + (CORRECTION_FEATURES if cfg.use_correction else ())
+    )
+
+
+def query(
+    p: np.ndarray,
+    v: np.ndarray,
+    w: np.ndarray,
+    target_xy: np.ndarray,
+    dv_out: np.ndarray,
+    cfg: LearningConfig,
+) -> np.ndarray:
+    """q for a perceived ball (p, v, w at the hitting plane), a target (world x, y), a correction."""
+    q = [p[0], p[2], v[0], v[1], v[2], target_xy[0], target_xy[1]]
+    q += list(w) if cfg.use_spin else []
+    q += list(dv_out) if cfg.use_correction else []
+    return np.array(q, float)
+
+
+class Learner:
+    """The memory and an estimator kept in step with it."""
+
+    def __init__(self, memory: Memory, cfg: LearningConfig) -> None:
+        self.memory = memory
+        self.cfg = cfg
+        self.names = features_of(cfg)
+        pick = [ALL_FEATURES.index(name) for name in self.names]
+        self._weights = np.array(cfg.feature_weights)[pick]
+        self._floor = np.array(cfg.feature_floor)[pick]
+        self.rebuild()
+
+    def rebuild(self) -> None:
+        """Re-standardise the features on the whole memory and rebuild the estimator."""
+        x = self.memory.column(*self.names)
+        spread = x.std(axis=0) if len(x) > 1 else np.zeros(len(self.names))
+        with np.errstate(divide="ignore"):
+            scale = np.maximum(spread, self._floor) / self._weights  # weight 0: scale inf, ignored
+        self.estimator = DwaEstimator(
+            x, self.memory.column("residual_x", "residual_y"), scale, self.cfg.settings()
+        )
+        self._built_at = len(self.memory)
+
+    def add(self, record: ReturnRecord) -> int:
+        rid = self.memory.add(record)
+        q = query(record.p_rein, record.v_rein, record.w_rein, record.target_xy, record.dv_out, self.cfg)
+        self.estimator.add(q, record.residual_xy)
+        if len(self.memory) >= 2 * max(self._built_at, 16):  # the spread is worth re-measuring
+            self.rebuild()
+        return rid
+
+    def estimate(self, q: np.ndarray) -> Estimate:
+        return self.estimator.estimate(q)
+
+
+def correction(
+    law: Law,
+    dp: np.ndarray,
+    dt_re: float,
+    jacobian: np.ndarray,
+    cfg: LearningConfig,
+    landing_of: Callable[[np.ndarray], np.ndarray | None] | None = None,
+    aim_xy: np.ndarray | None = None,
+) -> np.ndarray:
+    """dV_out [m/s] that cancels the estimated landing residual dp (x, y) [m].
+
+    For xy and full, `landing_of(dv)` (the nominal landing point of V_out + dv) and `aim_xy`
+    (the target minus dp) let the step be refined by Gauss-Newton with the same Jacobian, so a
+    residual of tens of centimetres is cancelled as exactly as a small one.
+    """
+    if law == "none":
+        return np.zeros(3)
+    if law == "y":
+        return np.array([0.0, -cfg.k_vy * dp[1] / dt_re, 0.0])
+    if law == "xy":
+        direction = np.array([0.0, cfg.k_vy, cfg.k_vz])
+        effect = float(jacobian[1] @ direction)  # landing y per unit step along direction
+        if abs(effect) < 1e-9:
+            return np.zeros(3)
+
+        def step(miss: np.ndarray) -> np.ndarray:
+            return -miss[1] / effect * direction
+
+    else:
+        pinv = np.linalg.pinv(jacobian)
+
+        def step(miss: np.ndarray) -> np.ndarray:
+            return -cfg.k_full * (pinv @ miss)
+
+    dv = step(dp)
+    if landing_of is None or aim_xy is None:
+        return dv
+    for _ in range(REFINE_ITERATIONS):
+        landed = landing_of(dv)
+        if landed is None:
+            break
+        miss = landed - aim_xy
+        if law == "xy":
+            miss = np.array([0.0, miss[1]])
+        if np.max(np.abs(miss)) < REFINE_TOL_M:
+            break
+        dv = dv + step(miss)
+    return dv

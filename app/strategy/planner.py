@@ -1,0 +1,193 @@
+"""Return planning: from P_rein to a designated landing point, V_out, compensation and R_h.
+
+For the predicted ball at the hitting plane (the paper's P_rein) the planner designates the
+landing point (cooperative: P_OO; competitive: a point of the scheduled index), solves the
+nominal outgoing velocity V_out by inverse ballistics (the free degree of freedom from the
+mode), adds the learned correction dV_out, and finds the racket command R_h by the inverse
+racket model. V_out depends on the spin the ball leaves the racket with, which depends on
+R_h: the two are iterated to a fixed point. Anything infeasible is a Refusal with a reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from app.errors import PlanningRefusal
+from app.frames import Transform
+from app.physics.ballistics import ReturnSolution, solve_return
+from app.physics.model import BallState, PhysicsParams
+from app.physics.prediction import landing
+from app.physics.racket import RacketCommand, hit, solve_racket
+from app.schema import param
+from app.strategy.designation import (
+    CompetitiveConfig,
+    DesignationConfig,
+    IndexSchedule,
+    designate,
+    to_world,
+)
+from app.strategy.dwa import Estimate
+from app.strategy.learning import Learner, LearningConfig, correction, query
+from app.strategy.region import CID_MIN, LandingRegion, RegionConfig
+
+if TYPE_CHECKING:
+    from app.config.sections import ModeConfig
+
+# V_out depends on the outgoing spin (through R_h), which depends on V_out: a fixed point;
+# the correction is computed on the settled solution, then the spin settled again around it
+SPIN_ITERATIONS = 30
+SPIN_TOL_RADPS = 1e-4
+CORRECTION_ROUNDS = 2
+DV_TOL_MPS = 1e-3
+CORRECTION_ITERATIONS = 12  # damped fixed point of dV_out and the estimate at q(dV_out)
+CORRECTION_DAMPING = 0.5
+
+
+@dataclass(frozen=True)
+class StrategyConfig:
+    """The strategy engine."""
+
+    seed: int = param(ge=0)  # of the tie-breaking and index draws
+    region: RegionConfig
+    designation: DesignationConfig
+    competitive: CompetitiveConfig
+    learning: LearningConfig
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A planned return (world frame, SI)."""
+
+    cid: float
+    target_yz: np.ndarray  # landing frame (Y, Z) [m]
+    target_xy: np.ndarray  # world (x, y) [m]
+    v_nominal: np.ndarray  # V_out of the nominal model [m/s]
+    dv_out: np.ndarray  # the learned correction [m/s]
+    racket: RacketCommand  # R_h for V_out = v_nominal + dv_out
+    solution: ReturnSolution  # the nominal solution (flight time, clearance, Jacobian)
+    estimate: Estimate  # the learned landing residual it corrects for
+    q: np.ndarray  # the learning query
+
+    @property
+    def v_out(self) -> np.ndarray:
+        return self.v_nominal + self.dv_out
+
+
+@dataclass(frozen=True)
+class Refusal:
+    """No return: why, in a word the state machine can act on, and in a sentence."""
+
+    reason: str
+    detail: str
+
+
+def nominal_landing(p_rein: BallState, racket: RacketCommand, physics: PhysicsParams) -> np.ndarray | None:
+    """Where the nominal model lands the perceived ball struck with `racket` (world x, y) [m]."""
+    v_out, w_out = hit(p_rein.v, p_rein.w, racket, physics.racket, physics.ball)
+    flight = landing(BallState(p_rein.t, p_rein.p, v_out, w_out), physics)
+    return flight.state.p[:2] if flight.end == "landed" else None
+
+
+class Planner:
+    """The strategy engine's planning core; pure apart from the learner's memory."""
+
+    def __init__(
+        self,
+        strategy: StrategyConfig,
+        physics: PhysicsParams,
+        landing_frame: Transform,
+        learner: Learner | None = None,
+    ) -> None:
+        self.cfg = strategy
+        self.physics = physics
+        self.landing_frame = landing_frame
+        self.region = LandingRegion.of(strategy.region)
+        self.learner = learner
+        self.rng = np.random.default_rng(strategy.seed)
+        self.schedule = IndexSchedule(strategy.competitive)
+
+    def target(
+        self, mode: ModeConfig, cid: float | None, opponent_xy: np.ndarray | None
+    ) -> tuple[float, np.ndarray]:
+        """The index and landing point (Y, Z) of the next return."""
+        if cid is None:
+            if mode.name == "cooperative":
+                return CID_MIN, self.region.p_oo.copy()
+            cid = self.schedule.next(self.rng)
+        return cid, designate(
+            self.region, cid, self.cfg.designation, self.landing_frame, self.rng, opponent_xy
+        )
+
+    def plan(
+        self,
+        p_rein: BallState,
+        mode: ModeConfig,
+        *,
+        cid: float | None = None,
+        law: str | None = None,
+        opponent_xy: np.ndarray | None = None,
+    ) -> Plan | Refusal:
+        """A return of the perceived ball p_rein (spin = the tracker's estimate, or zeros)."""
+        try:
+            cid, target_yz = self.target(mode, cid, opponent_xy)
+            target_xy = to_world(self.landing_frame, target_yz)[:2]
+            law = law or self.cfg.learning.law
+            free = (
+                {"flight_time_s": mode.flight_time_s}
+                if mode.return_free_dof == "flight_time"
+                else {"net_clearance_m": mode.net_clearance_m}
+            )
+            w_out, dv = np.zeros(3), np.zeros(3)
+            estimate, q = (
+                Estimate(np.zeros(2), 0.0, 0),
+                query(p_rein.p, p_rein.v, p_rein.w, target_xy, dv, self.cfg.learning),
+            )
+            for rounds in range(CORRECTION_ROUNDS + 1):
+                settled = self._settle_spin(p_rein, target_xy, free, w_out, dv)
+                if settled is None:
+                    return Refusal("no_solution", "the outgoing spin and the racket did not settle")
+                sol, racket, w_out = settled
+                if rounds == CORRECTION_ROUNDS or law == "none":
+                    break
+                estimate, dv, q = self._compensate(law, p_rein, sol, w_out, target_xy, dv)
+            return Plan(cid, target_yz, target_xy, sol.v_out, dv, racket, sol, estimate, q)
+        except PlanningRefusal as refusal:
+            return Refusal(refusal.reason, refusal.detail)
+
+    def _settle_spin(self, p_rein: BallState, target_xy, free: dict, w_out: np.ndarray, dv: np.ndarray):
+        """The nominal solution, R_h for V_out + dv, and the outgoing spin, at their fixed point."""
+        for _ in range(SPIN_ITERATIONS):
+            sol = solve_return(p_rein.p, target_xy, self.physics, w_out=w_out, **free)
+            racket = solve_racket(p_rein.v, p_rein.w, sol.v_out + dv, self.physics.racket, self.physics.ball)
+            w_new = hit(p_rein.v, p_rein.w, racket, self.physics.racket, self.physics.ball)[1]
+            if np.max(np.abs(w_new - w_out)) < SPIN_TOL_RADPS:
+                return sol, racket, w_new
+            w_out = w_new
+        return None
+
+    def _compensate(self, law, p_rein: BallState, sol: ReturnSolution, w_out, target_xy, dv):
+        """The estimate at q and the correction it calls for; with use_correction, their fixed point."""
+        learn = self.cfg.learning
+
+        def landing_of(step: np.ndarray) -> np.ndarray | None:
+            flight = landing(BallState(p_rein.t, p_rein.p, sol.v_out + step, w_out), self.physics)
+            return flight.state.p[:2] if flight.end in ("landed", "off_table") else None
+
+        for _ in range(CORRECTION_ITERATIONS if learn.use_correction else 1):
+            q = query(p_rein.p, p_rein.v, p_rein.w, target_xy, dv, learn)
+            estimate = self.learner.estimate(q) if self.learner is not None else Estimate(np.zeros(2), 0.0, 0)
+            if law == "none" or estimate.confidence < learn.min_confidence:
+                return (
+                    estimate,
+                    np.zeros(3),
+                    query(p_rein.p, p_rein.v, p_rein.w, target_xy, np.zeros(3), learn),
+                )
+            aim = target_xy - estimate.dp
+            new = correction(law, estimate.dp, sol.flight_time_s, sol.jacobian, learn, landing_of, aim)
+            if not learn.use_correction or np.max(np.abs(new - dv)) < DV_TOL_MPS:
+                return estimate, new, q
+            dv = dv + CORRECTION_DAMPING * (new - dv)
+        return estimate, dv, q
