@@ -80,9 +80,7 @@ def build(cls: type[T], data: Any, path: str = "") -> T:
     for f in known:
         if f.name not in data:
             if f.default is MISSING and f.default_factory is MISSING:
-                raise SchemaError(
-                    _join(path, f.name), _describe(hints[f.name]), _Text("nothing (missing key)")
-                )
+                raise SchemaError(_join(path, f.name), _describe(hints[f.name]), _Text("nothing (missing key)"))
             continue
         kwargs[f.name] = _convert(hints[f.name], data[f.name], _join(path, f.name), f.metadata)
     try:
@@ -138,8 +136,7 @@ def _convert_sequence(tp: Any, origin: type, value: Any, path: str, meta: Any) -
         raise SchemaError(path, f"a list of at least {min_length} values", value)
     bounds = {k: meta.get(k) for k in ("ge", "le", "gt", "lt")}  # lengths apply to this level only
     items = [
-        _convert(et, v, _join(path, i), bounds)
-        for i, (et, v) in enumerate(zip(element_types, value, strict=True))
+        _convert(et, v, _join(path, i), bounds) for i, (et, v) in enumerate(zip(element_types, value, strict=True))
     ]
     return tuple(items) if origin is tuple else items
 

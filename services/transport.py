@@ -80,9 +80,7 @@ class Publisher:
 class Subscriber:
     """A SUB socket connected to publishers, decoding and validating what it receives."""
 
-    def __init__(
-        self, ctx: zmq.Context, addresses: Iterable[str], topics: Iterable[str], rcvhwm: int
-    ) -> None:
+    def __init__(self, ctx: zmq.Context, addresses: Iterable[str], topics: Iterable[str], rcvhwm: int) -> None:
         self.topics = frozenset(topics)
         self.socket = ctx.socket(zmq.SUB)
         self.socket.setsockopt(zmq.LINGER, 0)

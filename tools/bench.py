@@ -30,9 +30,9 @@ class Case:
 
 
 def all_cases() -> list[Case]:
-    from tools import bench_physics
+    from tools import bench_physics, bench_strategy
 
-    return [*bench_physics.CASES]
+    return [*bench_physics.CASES, *bench_strategy.CASES]
 
 
 @dataclass(frozen=True)

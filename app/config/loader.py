@@ -85,9 +85,7 @@ def _source_of(path: str, origin: dict[str, str], default: str) -> str:
     return default
 
 
-def load_layers(
-    files: Sequence[str | Path] = (), sets: Sequence[str] = ()
-) -> list[tuple[str, dict[str, Any]]]:
+def load_layers(files: Sequence[str | Path] = (), sets: Sequence[str] = ()) -> list[tuple[str, dict[str, Any]]]:
     base = config_dir() / "default.toml"
     layers = [(str(base), read_toml(base))]
     layers += [(str(f), read_toml(Path(f))) for f in files]
@@ -102,6 +100,4 @@ def load_config(files: Sequence[str | Path] = (), sets: Sequence[str] = ()) -> C
     try:
         return build(Config, merged)
     except SchemaError as err:
-        raise ConfigError(
-            _source_of(err.path, origin, layers[0][0]), err.path, err.expected, err.found
-        ) from None
+        raise ConfigError(_source_of(err.path, origin, layers[0][0]), err.path, err.expected, err.found) from None

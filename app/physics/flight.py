@@ -95,11 +95,7 @@ def event_time(s0: Components, s1: Components, h, index: int, target, iterations
             + (3.0 * q - 2.0 * q * sigma) * g1
             + (q * sigma - q) * d1
         )
-        slope = (
-            (6.0 * q - 6.0 * sigma) * (g0 - g1)
-            + (3.0 * q - 4.0 * sigma + 1.0) * d0
-            + (3.0 * q - 2.0 * sigma) * d1
-        )
+        slope = (6.0 * q - 6.0 * sigma) * (g0 - g1) + (3.0 * q - 4.0 * sigma + 1.0) * d0 + (3.0 * q - 2.0 * sigma) * d1
         sigma = sigma - value / slope
     return sigma * h
 

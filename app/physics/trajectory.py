@@ -177,9 +177,7 @@ class _Work:
             self.alive = np.ones(self.rows.size, bool)
 
 
-def _handle_events(
-    idx, a, b, t_start, masks, work: _Work, out: BatchFlight, stop: Stop, physics
-) -> np.ndarray:
+def _handle_events(idx, a, b, t_start, masks, work: _Work, out: BatchFlight, stop: Stop, physics) -> np.ndarray:
     """Move the balls idx (states a -> b over one step) to their earliest event and apply it.
 
     Returns which of them ended; their final state goes into `out`.
@@ -214,9 +212,7 @@ def _handle_events(
     finish[landed] = code["landed"]
     rebound = contact & ~off & ~landed
     if rebound.any():
-        v_out, w_out = bounce(
-            np.stack(se[3:6], axis=1)[rebound], np.stack(se[6:9], axis=1)[rebound], table, ball
-        )
+        v_out, w_out = bounce(np.stack(se[3:6], axis=1)[rebound], np.stack(se[6:9], axis=1)[rebound], table, ball)
         se[IZ][rebound] = ball.radius_m
         for k in range(3):
             se[3 + k][rebound], se[6 + k][rebound] = v_out[:, k], w_out[:, k]

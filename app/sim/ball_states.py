@@ -72,9 +72,7 @@ def load_ball_states(path: Path) -> BallStates:
         )
         ids = np.array([int(r["id"]) for r in rows])
     except FileNotFoundError:
-        raise ConfigError(
-            str(path), "sim.ball_states", "an existing ball-state file", "no such file"
-        ) from None
+        raise ConfigError(str(path), "sim.ball_states", "an existing ball-state file", "no such file") from None
     except (ValueError, KeyError, TypeError) as err:
         raise ConfigError(str(path), "sim.ball_states", "a JSON list of ball states", str(err)) from None
     if table.ndim != 2 or len(table) == 0 or not np.isfinite(table).all():

@@ -8,7 +8,7 @@ perception: what no learning can beat.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -48,7 +48,7 @@ class Condition:
 class ExperimentResult:
     floor: Condition
     conditions: dict[str, Condition]
-    memory_size: int
+    learner: Learner  # the memory and estimator at the end
 
     def summary(self) -> dict:
         return {
@@ -128,9 +128,4 @@ def run_experiment(cfg: Config, balls: BallStates) -> ExperimentResult:
     floor = Condition(target_yz)
     for _ in range(exp.returns_per_condition):
         floor_session.play("none", floor)
-    return ExperimentResult(floor, conditions, len(session.learner.memory))
-
-
-def with_world(cfg: Config, **changes) -> Config:
-    """The config with some world settings changed (for robustness sweeps)."""
-    return replace(cfg, world=replace(cfg.world, **changes))
+    return ExperimentResult(floor, conditions, session.learner)

@@ -56,9 +56,7 @@ class ExperimentConfig:
 def true_physics(nominal: PhysicsParams, cfg: WorldConfig) -> PhysicsParams:
     """The world's own physics: the nominal model with the scenario's deviations."""
     ball = replace(nominal.ball, k_d=nominal.ball.k_d * cfg.k_d_scale, k_m=nominal.ball.k_m * cfg.k_m_scale)
-    table = replace(
-        nominal.table, restitution=min(1.0, nominal.table.restitution * cfg.table_restitution_scale)
-    )
+    table = replace(nominal.table, restitution=min(1.0, nominal.table.restitution * cfg.table_restitution_scale))
     racket = replace(
         nominal.racket,
         restitution_table=cfg.racket_restitution_table,

@@ -56,9 +56,7 @@ class DwaEstimator:
     so every record counts from the moment it is added and adding stays cheap.
     """
 
-    def __init__(
-        self, features: np.ndarray, residuals: np.ndarray, scale: np.ndarray, settings: DwaSettings
-    ) -> None:
+    def __init__(self, features: np.ndarray, residuals: np.ndarray, scale: np.ndarray, settings: DwaSettings) -> None:
         self.settings = settings
         self.scale = np.asarray(scale, float)
         self.x = np.asarray(features, float).reshape(-1, len(self.scale)) / self.scale  # sqrt(N) q
@@ -90,9 +88,7 @@ class DwaEstimator:
             order = np.argsort(dist)[:k]
             idx, dist = idx[order], dist[order]
             return idx, dist, s.bandwidth_factor * max(float(dist[-1]), 1e-12)
-        near = (
-            np.array(self.tree.query_ball_point(xq, s.fixed_radius), int) if self.n_tree else np.zeros(0, int)
-        )
+        near = np.array(self.tree.query_ball_point(xq, s.fixed_radius), int) if self.n_tree else np.zeros(0, int)
         idx = np.append(near, tail[tail_d < s.fixed_radius])
         return idx, np.linalg.norm(self.x[idx] - xq, axis=1), s.fixed_radius
 
@@ -112,13 +108,21 @@ class DwaEstimator:
             return Estimate(fallback, 0.0, 0)
         n_eff = total**2 / float(weights @ weights)
         confidence = n_eff / (n_eff + s.confidence_half)
+        mean = weights @ self.r[idx] / total
         if s.order == 0 or idx.size <= self.x.shape[1] + 1:
-            return Estimate(weights @ self.r[idx] / total, confidence, int(idx.size))
+            return Estimate(mean, confidence, int(idx.size))
         # locally weighted least squares: r ~ a + B (x - xq); a is the estimate at xq
         dx = self.x[idx] - xq
         design = np.column_stack([np.ones(idx.size), dx])
         wd = design * weights[:, None]
         gram = design.T @ wd
         gram[1:, 1:] += s.ridge * total * np.eye(dx.shape[1])
-        coef = np.linalg.solve(gram, wd.T @ self.r[idx])
-        return Estimate(coef[0], confidence, int(idx.size))
+        try:
+            local = np.linalg.solve(gram, wd.T @ self.r[idx])[0]
+        except np.linalg.LinAlgError:
+            return Estimate(mean, confidence, int(idx.size))
+        used = weights > 0.0
+        low, high = self.r[idx][used].min(axis=0), self.r[idx][used].max(axis=0)
+        if np.any(local < low) or np.any(local > high):  # extrapolating beyond the data: the average is safer
+            return Estimate(mean, confidence, int(idx.size))
+        return Estimate(local, confidence, int(idx.size))

@@ -35,7 +35,7 @@ BASE_FEATURES = ("p_x", "p_z", "v_x", "v_y", "v_z", "target_x", "target_y")
 SPIN_FEATURES = ("w_x", "w_y", "w_z")
 CORRECTION_FEATURES = ("dv_x", "dv_y", "dv_z")
 ALL_FEATURES = BASE_FEATURES + SPIN_FEATURES + CORRECTION_FEATURES
-REFINE_ITERATIONS = 4  # Gauss-Newton refinements of a large correction
+REFINE_ITERATIONS = 6  # Gauss-Newton refinements of a large correction
 REFINE_TOL_M = 1e-4
 
 
@@ -78,11 +78,7 @@ class LearningConfig:
 
 
 def features_of(cfg: LearningConfig) -> tuple[str, ...]:
-    return (
-        BASE_FEATURES
-        + (SPIN_FEATURES if cfg.use_spin else ())
-        + (CORRECTION_FEATURES if cfg.use_correction else ())
-    )
+    return BASE_FEATURES + (SPIN_FEATURES if cfg.use_spin else ()) + (CORRECTION_FEATURES if cfg.use_correction else ())
 
 
 def query(
@@ -118,9 +114,7 @@ class Learner:
         spread = x.std(axis=0) if len(x) > 1 else np.zeros(len(self.names))
         with np.errstate(divide="ignore"):
             scale = np.maximum(spread, self._floor) / self._weights  # weight 0: scale inf, ignored
-        self.estimator = DwaEstimator(
-            x, self.memory.column("residual_x", "residual_y"), scale, self.cfg.settings()
-        )
+        self.estimator = DwaEstimator(x, self.memory.column("residual_x", "residual_y"), scale, self.cfg.settings())
         self._built_at = len(self.memory)
 
     def add(self, record: ReturnRecord) -> int:

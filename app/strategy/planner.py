@@ -109,17 +109,13 @@ class Planner:
         self.rng = np.random.default_rng(strategy.seed)
         self.schedule = IndexSchedule(strategy.competitive)
 
-    def target(
-        self, mode: ModeConfig, cid: float | None, opponent_xy: np.ndarray | None
-    ) -> tuple[float, np.ndarray]:
+    def target(self, mode: ModeConfig, cid: float | None, opponent_xy: np.ndarray | None) -> tuple[float, np.ndarray]:
         """The index and landing point (Y, Z) of the next return."""
         if cid is None:
             if mode.name == "cooperative":
                 return CID_MIN, self.region.p_oo.copy()
             cid = self.schedule.next(self.rng)
-        return cid, designate(
-            self.region, cid, self.cfg.designation, self.landing_frame, self.rng, opponent_xy
-        )
+        return cid, designate(self.region, cid, self.cfg.designation, self.landing_frame, self.rng, opponent_xy)
 
     def plan(
         self,

@@ -53,9 +53,7 @@ class LandingRegion:
         if _signed_area(v) < 0:
             v = v[::-1].copy()
         edges = np.roll(v, -1, axis=0) - v
-        cross = (
-            edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1] - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
-        )
+        cross = edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1] - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
         if _signed_area(v) <= 0 or np.any(cross < -1e-12):
             raise ValueError("the vertices do not form a convex polygon")
         region = LandingRegion(v, p_oo, cfg.apex_height)

@@ -25,9 +25,7 @@ def test_default_config_loads_with_the_itff_table_and_the_paper_frame(cfg):
 
 
 def test_every_overlay_in_the_repo_loads():
-    overlays = sorted((config_dir() / "modes").glob("*.toml")) + sorted(
-        (config_dir() / "scenarios").glob("*.toml")
-    )
+    overlays = sorted((config_dir() / "modes").glob("*.toml")) + sorted((config_dir() / "scenarios").glob("*.toml"))
     assert len(overlays) >= 3
     for path in overlays:
         load_config([path])
@@ -94,9 +92,7 @@ def test_a_bad_element_of_a_list_is_located_by_index():
 
 
 def test_cross_field_rule_reports_the_key(tmp_path):
-    with pytest.raises(
-        ConfigError, match=r"physics.racket.restitution_table: expected increasing impact speeds"
-    ):
+    with pytest.raises(ConfigError, match=r"physics.racket.restitution_table: expected increasing impact speeds"):
         load_config([], ["physics.racket.restitution_table=[[7.0, 0.8], [4.0, 0.85]]"])
 
 

@@ -1,0 +1,61 @@
+"""The paper's experiment in simulation: the targets on config/scenarios/paper.toml."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from app.config import config_dir, load_config
+from app.sim.ball_states import load_ball_states
+from app.sim.experiment import run_experiment
+from tools.cli import main
+
+
+@pytest.fixture(scope="module")
+def paper(shared_data):
+    cfg = load_config([config_dir() / "scenarios" / "paper.toml"])
+    balls = load_ball_states(shared_data / cfg.sim.ball_states).towards_robot()
+    return run_experiment(cfg, balls).summary()
+
+
+def test_without_compensation_the_returns_land_long_like_the_papers(paper):
+    none = paper["conditions"]["none"]
+    assert 0.2 < none["mean_y"] - 1.6 < 0.4  # paper: +0.28 m
+    assert 0.1 < none["std_y"] < 0.2  # paper: 0.148 m
+
+
+def test_xy_and_full_compensation_remove_the_bias(paper):
+    for law in ("xy", "full"):
+        assert paper["conditions"][law]["mean_error"] <= 0.02  # paper, xy: 0.0338 m
+
+
+def test_full_compensation_also_shrinks_the_spread_towards_the_noise_floor(paper):
+    full, none = paper["conditions"]["full"], paper["conditions"]["none"]
+    assert full["std_y"] <= 0.7 * none["std_y"]
+    assert full["std_y"] <= 1.25 * paper["floor_std_y"]
+    assert full["hit_rate"] >= 0.98
+
+
+def test_every_condition_ran_its_returns(paper):
+    assert set(paper["conditions"]) == {"none", "y", "xy", "full"}
+    assert all(c["n"] == 300 for c in paper["conditions"].values())
+
+
+@pytest.mark.usefixtures("shared_data")
+def test_experiment_command_prints_the_table_and_json(capsys, tmp_path):
+    sets = [
+        "experiment.offline_returns=30",
+        "experiment.returns_per_condition=20",
+        "experiment.conditions=['none','full']",
+    ]
+    args = ["experiment", "--json", "--plot", str(tmp_path)]
+    for s in sets:
+        args += ["--set", s]
+    assert main(args) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    summary = json.loads(lines[-1])
+    assert set(summary) == {"floor_std_y", "conditions"}
+    assert set(summary["conditions"]["full"]) == {"n", "mean_y", "std_y", "mean_error", "hit_rate"}
+    assert any(line.startswith("full ") for line in lines)
+    assert {p.name for p in tmp_path.iterdir()} == {"landing_none.png", "landing_full.png", "error_surface.png"}

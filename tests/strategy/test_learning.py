@@ -1,0 +1,62 @@
+"""Control laws and the learner that keeps the estimator in step with the memory."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from app.strategy.learning import Learner, correction
+from app.strategy.memory import Memory
+from tests.strategy.test_memory import record
+
+J = np.array([[0.6, 0.02, 0.0], [0.01, 0.55, 0.25]])  # d(landing x, y) / d V_out
+
+
+def test_the_y_law_is_the_papers(cfg):
+    dv = correction("y", np.array([0.05, 0.2]), 0.5, J, cfg.strategy.learning)
+    assert dv == pytest.approx([0.0, -cfg.strategy.learning.k_vy * 0.2 / 0.5, 0.0])
+
+
+def test_no_law_no_correction(cfg):
+    assert correction("none", np.array([0.3, 0.3]), 0.5, J, cfg.strategy.learning) == pytest.approx(np.zeros(3))
+
+
+def test_the_xy_law_moves_v_y_and_v_z_in_ratio_and_cancels_the_y_error_through_j(cfg):
+    learn = cfg.strategy.learning
+    dv = correction("xy", np.array([0.05, 0.2]), 0.5, J, learn)
+    assert dv[0] == 0.0 and dv[2] / dv[1] == pytest.approx(learn.k_vz / learn.k_vy)
+    assert (J @ dv)[1] == pytest.approx(-0.2)
+
+
+def test_the_full_law_cancels_both_axes_through_j(cfg):
+    dv = correction("full", np.array([0.05, 0.2]), 0.5, J, replace(cfg.strategy.learning, k_full=1.0))
+    assert J @ dv == pytest.approx([-0.05, -0.2])
+
+
+def test_gauss_newton_refinement_cancels_a_nonlinear_landing_map(cfg):
+    def landing_of(dv):  # a curved map whose Jacobian at 0 is J
+        lin = J @ dv
+        return np.array([0.0, 0.45]) + lin + np.array([0.0, 0.3 * lin[1] ** 2])
+
+    aim = np.array([0.0, 0.45]) - np.array([0.0, 0.3])
+    dv = correction("full", np.array([0.0, 0.3]), 0.5, J, cfg.strategy.learning, landing_of, aim)
+    assert landing_of(dv) == pytest.approx(aim, abs=1e-4)
+
+
+def test_the_learner_standardises_and_learns_from_every_new_record(cfg):
+    learner = Learner(Memory(":memory:"), cfg.strategy.learning)
+    assert learner.estimate(np.zeros(10)).confidence == 0.0
+    rng = np.random.default_rng(4)
+    for i in range(300):
+        base = record(i)
+        v = base.v_rein + rng.normal(0, 0.5, 3)
+        residual = np.array([0.0, 0.25 + 0.1 * (v[1] + 5.0)])  # the error grows with the incoming speed
+        learner.add(replace(base, v_rein=v, residual_xy=residual))
+    assert learner.estimator.n_tree >= 150  # rebuilt (re-standardised) as the memory grew
+    for vy in (-5.5, -5.0, -4.5):
+        q = np.array([0.1, 0.3, 0.0, vy, 1.0, 0.0, 0.45, 0.0, 0.0, 0.0])  # no correction yet
+        est = learner.estimate(q)
+        assert est.confidence > 0.5
+        assert est.dp[1] == pytest.approx(0.25 + 0.1 * (vy + 5.0), abs=0.01)

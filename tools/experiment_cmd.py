@@ -1,0 +1,101 @@
+"""`ttbot experiment`: the paper's experiment in simulation, its table and its figures."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from app.config import Config
+from app.sim.ball_states import load_ball_states, shared_data_dir
+from app.sim.experiment import ExperimentResult, run_experiment
+from app.strategy.learning import query
+
+
+def register(sub, common: argparse.ArgumentParser) -> dict:
+    p = sub.add_parser("experiment", parents=[common], help="the paper's landing-control experiment in simulation")
+    p.add_argument("--json", action="store_true", help="one JSON object on the last line")
+    p.add_argument("--plot", type=Path, metavar="DIR", help="write the landing scatters and the error surface")
+    return {"experiment": run}
+
+
+def run(args: argparse.Namespace, cfg: Config) -> int:
+    balls = load_ball_states(shared_data_dir(cfg.paths) / cfg.sim.ball_states).towards_robot()
+    start = time.perf_counter()
+    result = run_experiment(cfg, balls)
+    seconds = time.perf_counter() - start
+    summary = result.summary()
+    target_y = result.floor.target_yz[0]
+    print(
+        f"target Y = {target_y:.3f} m (Cid {cfg.experiment.cid}), {cfg.experiment.offline_returns} offline returns, "
+        f"memory {len(result.learner.memory)} records, {seconds:.1f} s"
+    )
+    print(f"{'condition':<10} {'n':>5} {'mean Y (m)':>11} {'std Y (m)':>10} {'mean error (m)':>15} {'hit rate':>9}")
+    for name, row in summary["conditions"].items():
+        print(
+            f"{name:<10} {row['n']:>5} {row['mean_y']:>11.4f} {row['std_y']:>10.4f} {row['mean_error']:>15.4f}"
+            f" {row['hit_rate']:>9.1%}"
+        )
+    print(f"noise floor (true model, perception only): std Y {summary['floor_std_y']:.4f} m")
+    if args.plot:
+        plot(result, cfg, args.plot)
+        print(f"plots in {args.plot}")
+    if args.json:
+        print(json.dumps(summary))
+    return 0
+
+
+def plot(result: ExperimentResult, cfg: Config, folder: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder.mkdir(parents=True, exist_ok=True)
+    target = result.floor.target_yz
+    for name, cond in result.conditions.items():
+        pts = np.array(cond.landed_yz)
+        fig, ax = plt.subplots(figsize=(5, 4))
+        ax.scatter(pts[:, 0], pts[:, 1], s=8, alpha=0.6)
+        ax.plot(*target, "r+", ms=14, mew=2, label="target")
+        ax.set_xlabel("Y [m]")
+        ax.set_ylabel("Z [m]")
+        ax.set_title(f"landing points, control: {name} (paper Figs. 7, 10, 11)")
+        ax.legend(fontsize=8)
+        fig.savefig(folder / f"landing_{name}.png", dpi=110, bbox_inches="tight")
+        plt.close(fig)
+    learner = result.learner
+    table = learner.memory
+    v = table.column("v_y", "v_z")
+    p, vx = table.column("p_x", "p_z"), table.column("v_x")
+    target_xy = table.column("target_x", "target_y")
+    gy, gz = np.meshgrid(
+        np.linspace(*np.percentile(v[:, 0], [5, 95]), 40), np.linspace(*np.percentile(v[:, 1], [5, 95]), 40)
+    )
+    med_p, med_vx, med_t = np.median(p, axis=0), float(np.median(vx)), np.median(target_xy, axis=0)
+    surface = np.array(
+        [
+            learner.estimate(
+                query(
+                    np.array([med_p[0], 0.0, med_p[1]]),
+                    np.array([med_vx, a, b]),
+                    np.zeros(3),
+                    med_t,
+                    np.zeros(3),
+                    learner.cfg,
+                )
+            ).dp[1]
+            for a, b in zip(gy.ravel(), gz.ravel(), strict=True)
+        ]
+    ).reshape(gy.shape)
+    fig, ax = plt.subplots(figsize=(5, 4))
+    mesh = ax.pcolormesh(gy, gz, surface, shading="auto", cmap="coolwarm")
+    fig.colorbar(mesh, label="estimated landing error along Y [m]")
+    ax.set_xlabel("incoming V_iny [m/s]")
+    ax.set_ylabel("incoming V_inz [m/s]")
+    ax.set_title("estimated error surface (paper Figs. 8, 9)")
+    fig.savefig(folder / "error_surface.png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
