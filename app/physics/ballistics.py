@@ -35,6 +35,9 @@ class ReturnSolution:
     net_clearance_m: height of the ball's lowest point over the net's tape as it crosses y = 0.
     jacobian: (2, 3) derivative of the landing point (x, y) [m] with respect to v_out [m/s].
     v_land: velocity at the landing point [m/s].
+    A solution may warm-start the next solve for nearly the same return (a slightly different
+    outgoing spin): its v_out is the first guess and its j3 the Jacobian, so the finite
+    differences are skipped and the Jacobians are carried by Broyden's updates.
     """
 
     v_out: np.ndarray
@@ -42,6 +45,7 @@ class ReturnSolution:
     net_clearance_m: float
     jacobian: np.ndarray
     v_land: np.ndarray
+    j3: np.ndarray  # (3, 3) derivative of the position at the flight time with respect to v_out
 
 
 def _rollout(p0: np.ndarray, v0: np.ndarray, w0: np.ndarray, duration_s: float, physics: PhysicsParams):
@@ -74,14 +78,15 @@ def _jacobian(p0, v0, w0, T, physics) -> np.ndarray:
     return np.stack(cols, axis=1)
 
 
-def _shoot(p0, w0, target, T, physics, guess=None) -> np.ndarray:
+def _shoot(p0, w0, target, T, physics, guess=None, jac=None) -> tuple[np.ndarray, np.ndarray]:
+    """v_out reaching `target` at time T, and the (Broyden-updated) fixed-T Jacobian there."""
     g = np.array([0.0, 0.0, -physics.ball.gravity_mps2])
     v = (target - p0 - 0.5 * g * T * T) / T if guess is None else np.array(guess, float)
-    jac = _jacobian(p0, v, w0, T, physics)
+    jac = _jacobian(p0, v, w0, T, physics) if jac is None else np.array(jac, float)
     miss = _flow(p0, v, w0, T, physics) - target
     for _ in range(SHOOT_MAX_ITER):
         if np.max(np.abs(miss)) < SHOOT_TOL_M:
-            return v
+            return v, jac
         step = -np.linalg.solve(jac, miss)
         v = v + step
         new_miss = _flow(p0, v, w0, T, physics) - target
@@ -91,15 +96,15 @@ def _shoot(p0, w0, target, T, physics, guess=None) -> np.ndarray:
     raise PlanningRefusal("no_solution", f"shooting did not converge for flight time {T:.3f} s")
 
 
-def _solution(p0, w0, v0, T, physics) -> ReturnSolution:
+def _solution(p0, w0, v0, T, physics, j3=None) -> ReturnSolution:
     s, z_net = _rollout(p0, v0, w0, T, physics)
     clearance = float(z_net - physics.ball.radius_m - physics.table.net_height_m)
-    j3 = _jacobian(p0, v0, w0, T, physics)
+    j3 = _jacobian(p0, v0, w0, T, physics) if j3 is None else j3
     v_land = np.array(s[3:6])
     if v_land[2] >= 0.0:
         raise PlanningRefusal("no_solution", "the ball would rise through the table at the landing point")
     jac = j3[:2] - np.outer(v_land[:2], j3[2]) / v_land[2]
-    return ReturnSolution(v_out=v0, flight_time_s=T, net_clearance_m=clearance, jacobian=jac, v_land=v_land)
+    return ReturnSolution(v_out=v0, flight_time_s=T, net_clearance_m=clearance, jacobian=jac, v_land=v_land, j3=j3)
 
 
 def solve_return(
@@ -111,6 +116,7 @@ def solve_return(
     flight_time_s: float | None = None,
     net_clearance_m: float | None = None,
     flight_time_range_s: tuple[float, float] = (0.15, 1.2),
+    warm: ReturnSolution | None = None,
 ) -> ReturnSolution:
     """Outgoing velocity from p_hit [m] landing at p_land_xy = (x, y) [m] on the opponent's half.
 
@@ -130,17 +136,21 @@ def solve_return(
         raise PlanningRefusal("below_table", f"hit height {p0[2]:.3f} m is at or below the table surface")
     target = np.array([x, y, r])
     if flight_time_s is not None:
-        sol = _solution(p0, w0, _shoot(p0, w0, target, flight_time_s, physics), flight_time_s, physics)
+        if warm is not None and warm.flight_time_s == flight_time_s:
+            v0, j3 = _shoot(p0, w0, target, flight_time_s, physics, warm.v_out, warm.j3)
+            sol = _solution(p0, w0, v0, flight_time_s, physics, j3)
+        else:
+            sol = _solution(p0, w0, _shoot(p0, w0, target, flight_time_s, physics)[0], flight_time_s, physics)
         if sol.net_clearance_m < 0.0:
             raise PlanningRefusal(
                 "net", f"a {flight_time_s:.3f} s return passes {-sol.net_clearance_m:.3f} m under the tape"
             )
         return sol
     margin = float(net_clearance_m)  # type: ignore[arg-type]
-    guess: list[np.ndarray] = []
+    guess: list[np.ndarray] = [] if warm is None else [warm.v_out]
 
     def excess(T: float) -> float:
-        v0 = _shoot(p0, w0, target, T, physics, guess[-1] if guess else None)
+        v0 = _shoot(p0, w0, target, T, physics, guess[-1] if guess else None)[0]
         guess.append(v0)
         z_net = _rollout(p0, v0, w0, T, physics)[1]
         return float(z_net - r - physics.table.net_height_m - margin)
@@ -151,4 +161,4 @@ def solve_return(
         raise PlanningRefusal("net", f"no return within {t_hi:.2f} s clears the net by {margin:.3f} m")
     lo = excess(t_lo)
     T = t_lo if lo >= 0.0 else brentq(excess, t_lo, t_hi, xtol=1e-9)
-    return _solution(p0, w0, _shoot(p0, w0, target, T, physics, guess[-1]), T, physics)
+    return _solution(p0, w0, _shoot(p0, w0, target, T, physics, guess[-1])[0], T, physics)

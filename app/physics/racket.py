@@ -55,12 +55,14 @@ def solve_racket(
     params: RacketParams,
     ball: BallParams,
     tol_mps: float = 1e-7,
+    guess: RacketCommand | None = None,
 ) -> RacketCommand:
     """Racket normal and velocity (along the normal) that turn (v_in, w_in) into v_out.
 
     Starts from the frictionless answer (the impulse is along n, so n is along v_out - v_in)
-    and solves the full model with scipy's hybrid Powell method. Raises PlanningRefusal when
-    no racket motion produces v_out.
+    and solves the full model with scipy's hybrid Powell method; `guess` (the answer for a
+    nearly equal problem) replaces that start. Raises PlanningRefusal when no racket motion
+    produces v_out.
     """
     dv = v_out - v_in
     norm = float(np.linalg.norm(dv))
@@ -71,6 +73,8 @@ def solve_racket(
     for _ in range(3):  # e depends on the normal speed |u_n| = |dv| / (1 + e)
         e = float(params.restitution(norm / (1.0 + e)))
     s0 = float(v_in @ n0) + norm / (1.0 + e)
+    if guess is not None:
+        n0, s0 = guess.normal, guess.speed
     t1, t2 = _tangent_basis(n0)
 
     def command(x: np.ndarray) -> RacketCommand:

@@ -39,7 +39,7 @@ if TYPE_CHECKING:
 # V_out depends on the outgoing spin (through R_h), which depends on V_out: a fixed point;
 # the correction is computed on the settled solution, then the spin settled again around it
 SPIN_ITERATIONS = 30
-SPIN_TOL_RADPS = 1e-4
+SPIN_TOL_RADPS = 1e-2  # moves a landing point by well under 0.1 mm
 CORRECTION_ROUNDS = 2
 DV_TOL_MPS = 1e-3
 CORRECTION_ITERATIONS = 12  # damped fixed point of dV_out and the estimate at q(dV_out)
@@ -155,9 +155,12 @@ class Planner:
 
     def _settle_spin(self, p_rein: BallState, target_xy, free: dict, w_out: np.ndarray, dv: np.ndarray):
         """The nominal solution, R_h for V_out + dv, and the outgoing spin, at their fixed point."""
+        sol, racket = None, None
         for _ in range(SPIN_ITERATIONS):
-            sol = solve_return(p_rein.p, target_xy, self.physics, w_out=w_out, **free)
-            racket = solve_racket(p_rein.v, p_rein.w, sol.v_out + dv, self.physics.racket, self.physics.ball)
+            sol = solve_return(p_rein.p, target_xy, self.physics, w_out=w_out, warm=sol, **free)
+            racket = solve_racket(
+                p_rein.v, p_rein.w, sol.v_out + dv, self.physics.racket, self.physics.ball, guess=racket
+            )
             w_new = hit(p_rein.v, p_rein.w, racket, self.physics.racket, self.physics.ball)[1]
             if np.max(np.abs(w_new - w_out)) < SPIN_TOL_RADPS:
                 return sol, racket, w_new
