@@ -27,12 +27,13 @@ class Case:
     name: str
     setup: Setup
     target_s: float | None = None  # the median the issue asks for, shown beside the figure
+    figures: Callable[[Config], dict] | None = None  # accuracy figures reported with the case
 
 
 def all_cases() -> list[Case]:
-    from tools import bench_physics, bench_strategy
+    from tools import bench_physics, bench_strategy, bench_tracking
 
-    return [*bench_physics.CASES, *bench_strategy.CASES]
+    return [*bench_physics.CASES, *bench_strategy.CASES, *bench_tracking.CASES]
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,9 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
             f"  runs {res.runs:6d}{target}",
             flush=True,
         )
+        if case.figures is not None:
+            results[case.name]["figures"] = case.figures(cfg)
+            print(f"{'':<28} {json.dumps(results[case.name]['figures'])}", flush=True)
     if args.json:
         print(json.dumps({"machine": machine(), "cases": results}))
     return 0

@@ -10,6 +10,7 @@ from app.physics.model import PhysicsParams
 from app.schema import param
 from app.sim.world import ExperimentConfig, WorldConfig
 from app.strategy.planner import StrategyConfig
+from app.tracking.filter import TrackerConfig
 
 Mode = Literal["cooperative", "competitive"]
 
@@ -78,6 +79,7 @@ class Config:
     frames: FramesConfig
     physics: PhysicsParams
     hitting: HittingConfig
+    tracker: TrackerConfig
     strategy: StrategyConfig
     world: WorldConfig
     experiment: ExperimentConfig

@@ -21,8 +21,8 @@ from app.physics.flight import IY, IZ, Coefficients, components, event_time, rk4
 from app.physics.model import BallState, PhysicsParams
 from app.physics.table import bounce, hits_net, on_table
 
-End = Literal["plane", "landed", "net", "off_table", "timeout"]
-END_CODES: tuple[End, ...] = ("plane", "landed", "net", "off_table", "timeout")
+End = Literal["plane", "landed", "net", "off_table", "timeout", "time"]
+END_CODES: tuple[End, ...] = ("plane", "landed", "net", "off_table", "timeout", "time")
 _CODE = {name: i for i, name in enumerate(END_CODES)}
 
 
@@ -37,6 +37,7 @@ class Stop:
 
     plane_y: float | None = None
     bounces_allowed: int = 0
+    until_t: float | None = None  # end with "time" at this time [s] (a tracker's next frame)
 
 
 @dataclass(frozen=True)
@@ -57,12 +58,14 @@ def fly(state: BallState, physics: PhysicsParams, stop: Stop) -> Flight:
     ball, table = physics.ball, physics.table
     c = Coefficients.of(ball)
     r = ball.radius_m
-    h = physics.integration.dt_s
     s, t = components(state), state.t
     t_end = state.t + physics.integration.max_flight_s
     bounces: list[BallState] = []
     plane = stop.plane_y
+    if stop.until_t is not None:
+        t_end = min(t_end, stop.until_t)
     while t < t_end:
+        h = min(physics.integration.dt_s, t_end - t)
         s1 = rk4_step(s, h, c)
         tau, kind = math.inf, ""
         if s[IZ] >= r > s1[IZ]:
@@ -94,7 +97,8 @@ def fly(state: BallState, physics: PhysicsParams, stop: Stop) -> Flight:
         bounces.append(contact)
         v_out, w_out = bounce(contact.v, contact.w, table, ball)
         s, t = (se[0], se[1], r, *map(float, v_out), *map(float, w_out)), te
-    return Flight("timeout", state_of(t, s), tuple(bounces))
+    end: End = "time" if stop.until_t is not None and t >= stop.until_t - 1e-12 else "timeout"
+    return Flight(end, state_of(t, s), tuple(bounces))
 
 
 @dataclass(frozen=True)

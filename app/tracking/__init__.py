@@ -1,0 +1,1 @@
+"""Ball tracking: the Kalman filter on the flight model and the hitting-plane prediction."""

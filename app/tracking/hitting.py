@@ -1,0 +1,43 @@
+"""Where and when the tracked ball crosses the hitting plane y = y_h: the paper's P_rein."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.physics.prediction import plane_crossing
+from app.tracking.filter import BallTracker
+
+
+@dataclass(frozen=True)
+class HitPrediction:
+    """Predicted crossing: time [s], point [m], velocity [m/s], spin [rad/s], 6x6 cov of (p, v)."""
+
+    t_hit: float
+    p_hit: np.ndarray
+    v_in: np.ndarray
+    w_in: np.ndarray
+    covariance: np.ndarray
+
+
+def predict_hit(tracker: BallTracker, plane_y: float, bounces_allowed: int) -> HitPrediction | None:
+    """The crossing of the tracked ball, through the bounces it has still to make; None if none.
+
+    The covariance is the filter's, carried to the crossing by the linearised flight (second
+    order in the horizon, the bounce not linearised) and projected on the plane: a position
+    error along y is a timing error, p_perp = p - v (p_y - y_h) / v_y.
+    """
+    if not tracker.active:
+        return None
+    state = tracker.state
+    remaining = max(0, bounces_allowed - tracker.bounces)
+    crossing = plane_crossing(state, tracker.physics, plane_y, remaining)
+    if crossing is None:
+        return None
+    phi = tracker._jacobian(tracker.ekf.x, crossing.t - state.t)
+    P = (phi @ tracker.ekf.P @ phi.T)[0:6, 0:6]
+    v = crossing.v
+    project = np.eye(6)
+    project[0:3, 1] -= v / v[1]  # remove the along-plane-normal component into a timing error
+    return HitPrediction(crossing.t, crossing.p, v, crossing.w, project @ P @ project.T)
