@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from app.arm.kinematics import ArmConfig
+from app.arm.posture import PostureConfig
 from app.frames import Transform
 from app.physics.model import PhysicsParams
 from app.schema import param
@@ -80,6 +82,8 @@ class Config:
     physics: PhysicsParams
     hitting: HittingConfig
     tracker: TrackerConfig
+    arm: ArmConfig
+    posture: PostureConfig
     strategy: StrategyConfig
     world: WorldConfig
     experiment: ExperimentConfig

@@ -84,6 +84,7 @@ def summarise(errors: list[PredictionError], horizon_s: float) -> dict:
     e = [x for x in errors if x.horizon_s == horizon_s]
     pos = np.array([x.position_m for x in e])
     tim = np.array([x.timing_s for x in e])
+
     def finite(x: float) -> float | None:  # a miss counts as infinitely wrong; JSON has no infinity
         return float(x) if np.isfinite(x) else None
 

@@ -1,0 +1,1 @@
+"""The arm: kinematics (pinocchio), waiting posture, strike trajectories."""

@@ -1,0 +1,116 @@
+"""Kinematics of the 7-DoF arm with pinocchio: racket pose, Jacobians, inverse kinematics.
+
+The model is the URDF in config/robot/; the shoulder (the URDF's base) stands in the world
+frame where frames.shoulder puts it. The racket frame's z axis is the face normal.
+Inverse kinematics asks for the racket centre and normal only (rotation about the normal is
+free): a 5-D task for 7 joints, solved by damped least squares, the two spare degrees of
+freedom pulling towards the waiting posture through the task's null space.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from app.frames import Transform
+from app.schema import param
+
+
+@dataclass(frozen=True)
+class ArmConfig:
+    """The arm model, its limits and the inverse kinematics settings."""
+
+    urdf: str  # relative to the config folder
+    racket_frame: str
+    acceleration_limit_radps2: tuple[float, ...] = param(length=7, gt=0.0)
+    waiting_deg: tuple[float, ...] = param(length=7)  # the waiting posture (paper section 2)
+    ik_iterations: int = param(ge=1, le=1000)
+    ik_damping: float = param(gt=0.0)
+    ik_tolerance_m: float = param(gt=0.0)  # position tolerance; the normal's is this per metre [rad]
+    ik_nullspace_gain: float = param(ge=0.0, le=1.0)
+
+
+@dataclass(frozen=True)
+class IkResult:
+    """A solved pose (`ok`), or why not: "out_of_reach" (the task error stays) or "joint_limits"."""
+
+    ok: bool
+    q: np.ndarray
+    position_error_m: float
+    normal_error_rad: float
+    reason: str = ""
+
+
+class ArmModel:
+    """Pinocchio model and data of the arm, placed in the world by the shoulder transform."""
+
+    def __init__(self, cfg: ArmConfig, shoulder: Transform, config_dir: Path) -> None:
+        self.cfg = cfg
+        self.model = pin.buildModelFromUrdf(str(config_dir / cfg.urdf))
+        self.data = self.model.createData()
+        self.frame = self.model.getFrameId(cfg.racket_frame)
+        self.q_min = self.model.lowerPositionLimit.copy()
+        self.q_max = self.model.upperPositionLimit.copy()
+        self.dq_max = self.model.velocityLimit.copy()
+        self.ddq_max = np.asarray(cfg.acceleration_limit_radps2, float)
+        self.q_wait = np.radians(cfg.waiting_deg)
+        self.R_ws = shoulder.rotation  # world_from_shoulder
+        self.t_ws = np.asarray(shoulder.translation_m, float)
+
+    def racket(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Racket centre [m] and face normal (unit), world frame."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        pose = self.data.oMf[self.frame]
+        return self.R_ws @ pose.translation + self.t_ws, self.R_ws @ pose.rotation[:, 2]
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """(6, 7) racket Jacobian, linear then angular, in world-aligned axes."""
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+        J = pin.getFrameJacobian(self.model, self.data, self.frame, pin.LOCAL_WORLD_ALIGNED)
+        return np.vstack([self.R_ws @ J[:3], self.R_ws @ J[3:]])
+
+    def within_limits(self, q: np.ndarray) -> bool:
+        return bool(np.all(q >= self.q_min - 1e-9) and np.all(q <= self.q_max + 1e-9))
+
+    def solve(self, centre: np.ndarray, normal: np.ndarray, q0: np.ndarray | None = None) -> IkResult:
+        """Joint angles putting the racket centre at `centre` with face normal `normal` (world)."""
+        cfg = self.cfg
+        q = (self.q_wait if q0 is None else np.asarray(q0, float)).copy()
+        n_des = np.asarray(normal, float) / np.linalg.norm(normal)
+        lam2 = cfg.ik_damping**2
+        for _ in range(cfg.ik_iterations):
+            p, n = self.racket(q)
+            e_p = centre - p
+            e_n = np.cross(n, n_des)  # rotation that turns n onto n_des (small angle)
+            if np.linalg.norm(e_p) < cfg.ik_tolerance_m and np.linalg.norm(e_n) < cfg.ik_tolerance_m:
+                break
+            J = self.jacobian(q)
+            # the normal only constrains rotations about axes perpendicular to it
+            basis = np.linalg.svd(np.eye(3) - np.outer(n, n))[0][:, :2]
+            task = np.vstack([J[:3], basis.T @ J[3:]])
+            err = np.concatenate([e_p, basis.T @ e_n])
+            # damped least squares: dq = J^T (J J^T + lambda^2 I)^-1 e, plus a null-space pull
+            inv = task.T @ np.linalg.inv(task @ task.T + lam2 * np.eye(5))
+            null = np.eye(7) - np.linalg.pinv(task) @ task  # exact projector: the pull never fights the task
+            dq = inv @ err + cfg.ik_nullspace_gain * null @ (self.q_wait - q)
+            q = np.clip(q + dq, self.q_min, self.q_max)
+        p, n = self.racket(q)
+        pos_err = float(np.linalg.norm(centre - p))
+        ang_err = float(np.arccos(np.clip(n @ n_des, -1.0, 1.0)))
+        if pos_err > 10 * cfg.ik_tolerance_m or ang_err > 10 * cfg.ik_tolerance_m:
+            at_limit = np.any(np.isclose(q, self.q_min) | np.isclose(q, self.q_max))
+            return IkResult(False, q, pos_err, ang_err, "joint_limits" if at_limit else "out_of_reach")
+        return IkResult(True, q, pos_err, ang_err)
+
+    def joint_velocity(self, q: np.ndarray, v_racket: np.ndarray) -> np.ndarray:
+        """Least-norm joint velocities [rad/s] moving the racket at v_racket [m/s] without turning
+        its face normal (the spin about the normal is free)."""
+        J = self.jacobian(q)
+        n = self.racket(q)[1]
+        basis = np.linalg.svd(np.eye(3) - np.outer(n, n))[0][:, :2]
+        task = np.vstack([J[:3], basis.T @ J[3:]])
+        return np.linalg.pinv(task) @ np.concatenate([v_racket, np.zeros(2)])

@@ -1,0 +1,149 @@
+"""Strike trajectories: from the current joint state to the hit state, then back to waiting.
+
+Each segment is a quintic polynomial per joint (position, velocity and acceleration given
+at both ends: continuous acceleration, the usual minimum-jerk-like profile of robot strokes).
+The hit state is the inverse kinematics of the racket command (centre and face normal) and
+the joint velocity that gives the racket its velocity. After the hit the arm follows through
+(brakes to rest along its motion), then returns to the waiting posture; each takes the
+shortest of a few durations that stays within the limits. Every check that fails
+is a PlanningRefusal with its reason, never an exception from numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.arm.kinematics import ArmModel
+from app.errors import PlanningRefusal
+
+CHECK_SAMPLES = 100  # per segment, for the velocity and acceleration limits
+BRAKE_DURATIONS_S = (0.08, 0.12, 0.16, 0.24, 0.32)  # follow-through: the racket's speed to zero
+RECOVERY_DURATIONS_S = (0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.5)
+
+
+@dataclass(frozen=True)
+class Quintic:
+    """q(t) = sum c_k (t - t0)^k on [t0, t1], one column per joint."""
+
+    t0: float
+    t1: float
+    c: np.ndarray  # (6, 7)
+
+    @staticmethod
+    def between(t0, t1, q0, dq0, ddq0, q1, dq1, ddq1) -> Quintic:
+        T = t1 - t0
+        A = np.array(
+            [
+                [1, 0, 0, 0, 0, 0],
+                [0, 1, 0, 0, 0, 0],
+                [0, 0, 2, 0, 0, 0],
+                [1, T, T**2, T**3, T**4, T**5],
+                [0, 1, 2 * T, 3 * T**2, 4 * T**3, 5 * T**4],
+                [0, 0, 2, 6 * T, 12 * T**2, 20 * T**3],
+            ],
+            float,
+        )
+        return Quintic(t0, t1, np.linalg.solve(A, np.vstack([q0, dq0, ddq0, q1, dq1, ddq1])))
+
+    def at(self, t: np.ndarray | float, order: int = 0) -> np.ndarray:
+        """Position (order 0), velocity (1) or acceleration (2) at time(s) t [s]."""
+        tau = np.clip(np.asarray(t, float) - self.t0, 0.0, self.t1 - self.t0)[..., None]
+        powers = np.arange(6)
+        coef = np.array([np.prod(np.arange(k - order + 1, k + 1)) if k >= order else 0 for k in powers], float)
+        expo = np.clip(powers - order, 0, None)
+        return (coef * tau**expo) @ self.c
+
+
+@dataclass(frozen=True)
+class Strike:
+    """The stroke (to the hit), the follow-through and the recovery (back to waiting)."""
+
+    segments: tuple[Quintic, ...]  # stroke, follow-through, recovery
+    q_hit: np.ndarray
+    dq_hit: np.ndarray
+
+    @property
+    def t_hit(self) -> float:
+        return self.segments[0].t1
+
+    @property
+    def t_end(self) -> float:
+        return self.segments[-1].t1
+
+    def at(self, t: float, order: int = 0) -> np.ndarray:
+        seg = next((s for s in self.segments if t <= s.t1), self.segments[-1])
+        return seg.at(t, order)
+
+    def knots(self, period_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Times and joint positions every period_s from the start to the end of the recovery."""
+        times = np.arange(self.segments[0].t0, self.t_end + 1e-12, period_s)
+        if times[-1] < self.t_end:
+            times = np.append(times, self.t_end)
+        return times, np.array([self.at(float(t)) for t in times])
+
+
+def _first_within_limits(arm: ArmModel, make, durations, what: str) -> Quintic:
+    last: PlanningRefusal | None = None
+    for duration in durations:
+        seg = make(duration)
+        try:
+            _check(arm, seg, what)
+            return seg
+        except PlanningRefusal as refusal:
+            last = refusal
+    raise PlanningRefusal(f"{what}_limits", str(last))
+
+
+def _check(arm: ArmModel, seg: Quintic, what: str) -> None:
+    t = np.linspace(seg.t0, seg.t1, CHECK_SAMPLES)
+    q, dq, ddq = seg.at(t, 0), seg.at(t, 1), seg.at(t, 2)
+    if np.any(q < arm.q_min - 1e-9) or np.any(q > arm.q_max + 1e-9):
+        raise PlanningRefusal("joint_limits", f"the {what} leaves the joint range")
+    if np.any(np.abs(dq) > arm.dq_max + 1e-9):
+        raise PlanningRefusal(
+            "velocity_limit", f"the {what} needs {np.max(np.abs(dq) / arm.dq_max):.2f}x the joint speed"
+        )
+    if np.any(np.abs(ddq) > arm.ddq_max + 1e-9):
+        raise PlanningRefusal(
+            "acceleration_limit", f"the {what} needs {np.max(np.abs(ddq) / arm.ddq_max):.2f}x the joint acceleration"
+        )
+
+
+def plan_strike(
+    arm: ArmModel,
+    t0: float,
+    q0: np.ndarray,
+    dq0: np.ndarray,
+    t_hit: float,
+    centre: np.ndarray,
+    normal: np.ndarray,
+    velocity: np.ndarray,
+) -> Strike:
+    """A stroke from (q0, dq0) at t0 reaching the racket command at t_hit, then the recovery."""
+    if t_hit - t0 <= 0.05:
+        raise PlanningRefusal("too_little_time", f"{(t_hit - t0) * 1000:.0f} ms to the hit")
+    ik = arm.solve(centre, normal, q0)
+    if not ik.ok:
+        raise PlanningRefusal(ik.reason, f"racket pose missed by {ik.position_error_m * 1000:.1f} mm")
+    dq_hit = arm.joint_velocity(ik.q, velocity)
+    if np.any(np.abs(dq_hit) > arm.dq_max):
+        raise PlanningRefusal("velocity_limit", "the racket speed at the hit exceeds the joints' speed")
+    zero = np.zeros(7)
+    stroke = Quintic.between(t0, t_hit, q0, dq0, zero, ik.q, dq_hit, zero)
+    _check(arm, stroke, "stroke")
+    brake = _first_within_limits(
+        arm,
+        lambda d: Quintic.between(t_hit, t_hit + d, ik.q, dq_hit, zero, ik.q + 0.5 * d * dq_hit, zero, zero),
+        BRAKE_DURATIONS_S,
+        "follow_through",
+    )
+    q_rest = brake.at(brake.t1)
+    recovery = _first_within_limits(
+        arm,
+        lambda d: Quintic.between(brake.t1, brake.t1 + d, q_rest, zero, zero, arm.q_wait, zero, zero),
+        RECOVERY_DURATIONS_S,
+        "recovery",
+    )
+    return Strike((stroke, brake, recovery), ik.q, dq_hit)
