@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import atexit
 import itertools
+import time
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
@@ -46,7 +49,53 @@ def _plan(cfg: Config) -> Callable[[], object]:
     return one
 
 
+def _link(cfg: Config, channel: str):
+    from app.arm.servo_link import ServoLink
+
+    arm = ArmModel(cfg.arm, cfg.frames.shoulder, config_dir())
+    link = ServoLink(replace(cfg.can, channel=channel, interface="virtual", simulated=True), arm, config_dir())
+    link.open()
+    return link, link.bring_up()
+
+
+def _servo_cycle(cfg: Config) -> Callable[[], object]:
+    link, q = _link(cfg, "ttbot-bench-cycle")
+    atexit.register(link.close)
+
+    def one() -> object:
+        out = link.send(q)
+        link.check()
+        return out
+
+    return one
+
+
+def _servo_figures(cfg: Config, seconds: float = 2.0) -> dict:
+    """Sustained servo rate: one setpoint per SYNC for `seconds`, TPDO arrival jitter."""
+    link, q = _link(cfg, "ttbot-bench-sustained")
+    arrivals: list[float] = []
+    link.nodes[0].tpdo[1].add_callback(lambda m: arrivals.append(time.perf_counter()))
+    try:
+        deadline = time.perf_counter() + seconds
+        while time.perf_counter() < deadline:
+            link.send(q)
+            link.nodes[0].tpdo[1].wait_for_reception(timeout=0.1)
+        fault = link.check()
+    finally:
+        link.close()
+    gaps = np.diff(arrivals)
+    jitter = np.abs(gaps - link.period)
+    return {
+        "rate_hz": float(1.0 / np.mean(gaps)),
+        "jitter_p50_ms": float(np.percentile(jitter, 50) * 1e3),
+        "jitter_p99_ms": float(np.percentile(jitter, 99) * 1e3),
+        "cycles": len(gaps),
+        "fault": fault,
+    }
+
+
 CASES = [
     Case("arm.ik", _ik, target_s=2e-3),
     Case("arm.plan", _plan, target_s=2e-3),
+    Case("arm.servo_cycle", _servo_cycle, figures=_servo_figures),  # last: its bus keeps running
 ]

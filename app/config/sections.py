@@ -7,6 +7,7 @@ from typing import Literal
 
 from app.arm.kinematics import ArmConfig
 from app.arm.posture import PostureConfig
+from app.arm.servo_link import CanConfig
 from app.frames import Transform
 from app.physics.model import PhysicsParams
 from app.schema import param
@@ -84,6 +85,7 @@ class Config:
     tracker: TrackerConfig
     arm: ArmConfig
     posture: PostureConfig
+    can: CanConfig
     strategy: StrategyConfig
     world: WorldConfig
     experiment: ExperimentConfig

@@ -1,0 +1,101 @@
+"""The CANopen servo link against simulated CiA 402 drives on a virtual CAN bus.
+
+Real protocol exchanges on python-can's virtual interface: NMT, SDO, PDO, SYNC, heartbeat
+and EMCY between canopen's master nodes and LocalNode drives.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from app.arm.kinematics import ArmModel
+from app.arm.servo_link import ServoLink
+from app.arm.strike import plan_strike
+from app.config import config_dir
+from app.errors import DeviceError
+
+CHANNELS = itertools.count()
+
+
+@pytest.fixture
+def arm(cfg) -> ArmModel:
+    return ArmModel(cfg.arm, cfg.frames.shoulder, config_dir())
+
+
+@pytest.fixture
+def link(cfg, arm):
+    can_cfg = replace(cfg.can, channel=f"ttbot-test-{next(CHANNELS)}", simulated=True, interface="virtual")
+    servo = ServoLink(can_cfg, arm, config_dir())
+    servo.open()
+    yield servo
+    servo.close()
+
+
+def wait_for(predicate, timeout_s: float = 1.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return predicate()
+
+
+def test_bring_up_enables_every_drive_in_cyclic_synchronous_position_mode(link, arm):
+    q = link.bring_up()
+    assert link.states() == ["OPERATION ENABLED"] * 7
+    assert q == pytest.approx(arm.q_wait, abs=1e-4)  # the simulated arm rests in the waiting posture
+    for node, drive in zip(link.nodes, link.drives, strict=True):
+        assert node.sdo["Modes of operation"].raw == 8
+        assert drive.node.nmt.state == "OPERATIONAL"
+        assert [v.name for v in drive.node.rpdo[1].map] == ["Controlword", "Target position"]
+        assert node.nmt.timestamp is not None and time.time() - node.nmt.timestamp < 0.1  # heartbeats
+    assert link.check() == ""
+
+
+def test_a_strike_is_tracked_by_the_drives_within_1_cm_of_its_path(link, arm):
+    q0 = link.bring_up()
+    centre, normal = np.array([0.45, -1.2, 0.35]), np.array([0.0, 0.95, 0.3]) / np.linalg.norm([0.0, 0.95, 0.3])
+    strike = plan_strike(arm, 0.0, q0, np.zeros(7), 0.4, centre, normal, 1.5 * normal)
+    commanded = np.array([arm.racket(strike.at(t))[0] for t in np.linspace(0.0, strike.t_end, 2000)])
+    measured = []
+    for k in range(int((strike.t_end + 0.1) / link.period)):  # one setpoint per servo cycle
+        link.send(strike.at(min(k * link.period, strike.t_end)))
+        assert link.check() == ""
+        measured.append(link.positions())
+        time.sleep(link.period)
+    actual = np.array([arm.racket(q)[0] for q in measured])
+    off_path = [float(np.min(np.linalg.norm(commanded - p, axis=1))) for p in actual]
+    assert max(off_path) < 0.01
+    assert np.linalg.norm(arm.racket(link.positions())[0] - arm.racket(arm.q_wait)[0]) < 0.005
+    assert not link.limiter.counts  # the planner's trajectory never needed clamping
+
+
+def test_an_emcy_stops_the_arm_with_quick_stop(link):
+    link.bring_up()
+    link.drives[2].fault()
+    assert wait_for(lambda: link.check() != "")
+    assert "EMCY 0x7300" in link.fault
+    assert wait_for(lambda: [d.state for d in link.drives].count("QUICK STOP ACTIVE") == 6)
+    assert link.drives[2].state == "FAULT"
+    assert link.send(link.positions()) is None  # nothing is sent once stopped
+
+
+def test_a_silent_heartbeat_stops_the_arm_with_quick_stop(link):
+    link.bring_up()
+    link.drives[5].silence()
+    assert wait_for(lambda: link.check() != "", timeout_s=2.0)
+    assert "node 6: no heartbeat" in link.fault
+    assert wait_for(lambda: all(d.state == "QUICK STOP ACTIVE" for d in link.drives))
+
+
+def test_a_drive_that_refuses_to_enable_fails_bring_up_with_quick_stop(link):
+    link.drives[0].refuse_enable = True
+    with pytest.raises(DeviceError, match="node 1 stays in SWITCHED ON"):
+        link.bring_up()
+    assert link.fault
+    assert wait_for(lambda: all(d.state != "OPERATION ENABLED" for d in link.drives))

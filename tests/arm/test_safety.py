@@ -1,0 +1,48 @@
+"""The servo loop's safety layer: nothing outside the limits is ever sent."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.arm.safety import SafetyLimiter
+
+Q_MIN, Q_MAX = np.full(2, -1.0), np.full(2, 1.0)
+DQ_MAX, DDQ_MAX, DT = np.full(2, 2.0), np.full(2, 50.0), 0.004
+
+
+def limiter() -> SafetyLimiter:
+    lim = SafetyLimiter(Q_MIN, Q_MAX, DQ_MAX, DDQ_MAX, DT)
+    lim.reset(np.zeros(2))
+    return lim
+
+
+def test_a_setpoint_within_the_limits_passes_unchanged():
+    lim = limiter()
+    assert lim.limit(np.array([0.0001, -0.0001])) == pytest.approx([0.0001, -0.0001])
+    assert not lim.counts
+
+
+def test_a_jump_is_limited_in_acceleration_then_velocity_and_counted():
+    lim = limiter()
+    sent = [lim.limit(np.array([0.9, 0.0])) for _ in range(400)]
+    dq = np.diff(np.array([[0.0, 0.0], *sent]), axis=0) / DT
+    assert np.all(np.abs(dq) <= DQ_MAX + 1e-9)
+    assert np.all(np.abs(np.diff(dq, axis=0)) <= DDQ_MAX * DT + 1e-9)
+    assert sent[-1] == pytest.approx([0.9, 0.0], abs=0.05)  # it gets there, within the limits
+    assert lim.counts["acceleration"] > 0 and lim.counts["velocity"] > 0
+
+
+def test_a_setpoint_beyond_the_joint_range_is_clamped_and_counted():
+    lim = limiter()
+    for _ in range(500):
+        q = lim.limit(np.array([3.0, -3.0]))
+        assert np.all(q <= Q_MAX) and np.all(q >= Q_MIN)
+    assert lim.counts["position"] == 500
+
+
+def test_a_non_finite_setpoint_is_rejected_and_the_motion_coasts_on():
+    lim = limiter()
+    lim.limit(np.array([0.0004, 0.0]))
+    q = lim.limit(np.array([np.nan, 0.0]))
+    assert np.all(np.isfinite(q)) and lim.counts["rejected"] == 1
