@@ -31,9 +31,15 @@ class Case:
 
 
 def all_cases() -> list[Case]:
-    from tools import bench_arm, bench_physics, bench_strategy, bench_tracking
+    from tools import bench_arm, bench_perception, bench_physics, bench_strategy, bench_tracking
 
-    return [*bench_physics.CASES, *bench_strategy.CASES, *bench_tracking.CASES, *bench_arm.CASES]
+    return [
+        *bench_physics.CASES,
+        *bench_strategy.CASES,
+        *bench_perception.CASES,
+        *bench_tracking.CASES,
+        *bench_arm.CASES,
+    ]
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,9 @@ from app.arm.kinematics import ArmConfig
 from app.arm.posture import PostureConfig
 from app.arm.servo_link import CanConfig
 from app.frames import Transform
+from app.perception.camera import CameraConfig
+from app.perception.detect import DetectorConfig
+from app.perception.render import RenderConfig
 from app.physics.model import PhysicsParams
 from app.schema import param
 from app.sim.world import ExperimentConfig, WorldConfig
@@ -75,6 +78,16 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
+class PerceptionConfig:
+    """Detection, triangulation and the synthetic renderer."""
+
+    detector: DetectorConfig
+    render: RenderConfig
+    max_residual_px: float = param(gt=0.0)  # reprojection error above which a point is rejected
+    pair_tolerance_s: float = param(gt=0.0)  # frames of a stereo pair further apart are not paired
+
+
+@dataclass(frozen=True)
 class Config:
     """Root of the configuration."""
 
@@ -82,6 +95,8 @@ class Config:
     frames: FramesConfig
     physics: PhysicsParams
     hitting: HittingConfig
+    cameras: dict[str, CameraConfig]
+    perception: PerceptionConfig
     tracker: TrackerConfig
     arm: ArmConfig
     posture: PostureConfig

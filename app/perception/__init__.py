@@ -1,0 +1,1 @@
+"""Perception: cameras, frame sources, ball detection and triangulation."""

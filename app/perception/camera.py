@@ -1,0 +1,111 @@
+"""Pinhole cameras with lens distortion (OpenCV's model), placed in the world frame.
+
+A camera is configured by its intrinsics (fx, fy, cx, cy), distortion (k1, k2, p1, p2, k3),
+resolution, frame rate, and its pose: the optical centre and the point it looks at (the
+image's up is the world's up). A calibration file written by OpenCV (cv2.FileStorage YAML with
+camera_matrix and distortion_coefficients, as `ttbot calibrate` writes it) overrides the
+intrinsics when given.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from app.errors import ConfigError
+from app.schema import param
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """One camera of a stereo pair."""
+
+    width: int = param(gt=0, le=8192)
+    height: int = param(gt=0, le=8192)
+    fps: float = param(gt=0.0, le=2000.0)
+    exposure_s: float = param(gt=0.0, le=0.1)  # shutter time (motion blur in the renderer)
+    fx: float = param(gt=0.0)
+    fy: float = param(gt=0.0)
+    cx: float = param()
+    cy: float = param()
+    distortion: tuple[float, ...] = param(length=5)  # k1, k2, p1, p2, k3
+    position_m: tuple[float, float, float] = param()  # optical centre, world frame
+    look_at_m: tuple[float, float, float] = param()  # a point on the optical axis, world frame
+    calibration_file: str  # OpenCV YAML overriding the intrinsics ("" for none)
+    source: str  # "sim" (rendered), a device index "0", a video file or a GStreamer pipeline
+
+
+@dataclass(frozen=True)
+class Camera:
+    """K (3x3), distortion (5), world-to-camera rotation R and translation t, image size."""
+
+    name: str
+    K: np.ndarray
+    dist: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    size: tuple[int, int]  # width, height
+
+    @staticmethod
+    def of(name: str, cfg: CameraConfig, config_dir: Path | None = None) -> Camera:
+        K = np.array([[cfg.fx, 0.0, cfg.cx], [0.0, cfg.fy, cfg.cy], [0.0, 0.0, 1.0]])
+        dist = np.asarray(cfg.distortion, float)
+        if cfg.calibration_file:
+            K, dist = read_calibration(Path(config_dir or ".") / cfg.calibration_file)
+        centre, target = np.asarray(cfg.position_m, float), np.asarray(cfg.look_at_m, float)
+        z = target - centre
+        if np.linalg.norm(z) == 0.0 or np.linalg.norm(np.cross(z, [0.0, 0.0, 1.0])) < 1e-9:
+            raise ConfigError(
+                name, f"cameras.{name}.look_at_m", "a point off the vertical through the camera", cfg.look_at_m
+            )
+        z /= np.linalg.norm(z)
+        x = np.cross(z, [0.0, 0.0, 1.0])  # image x to the right when looking along z
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)  # image y down
+        R = np.vstack([x, y, z])  # world -> camera
+        return Camera(name, K, dist, R, -R @ centre, (cfg.width, cfg.height))
+
+    @property
+    def P(self) -> np.ndarray:
+        """3x4 projection of world points to normalised (undistorted) image coordinates."""
+        return np.hstack([self.R, self.t[:, None]])
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """World points (n, 3) [m] -> distorted pixel coordinates (n, 2)."""
+        rvec = cv2.Rodrigues(self.R)[0]
+        px, _ = cv2.projectPoints(np.asarray(points, float).reshape(-1, 1, 3), rvec, self.t, self.K, self.dist)
+        return px.reshape(-1, 2)
+
+    def depth(self, points: np.ndarray) -> np.ndarray:
+        return (np.asarray(points, float).reshape(-1, 3) @ self.R.T + self.t)[:, 2]
+
+    def normalise(self, pixels: np.ndarray) -> np.ndarray:
+        """Distorted pixels (n, 2) -> undistorted normalised coordinates (n, 2)."""
+        return cv2.undistortPoints(np.asarray(pixels, float).reshape(-1, 1, 2), self.K, self.dist).reshape(-1, 2)
+
+
+def read_calibration(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """camera_matrix and distortion_coefficients from an OpenCV FileStorage file."""
+    if not path.exists():
+        raise ConfigError(str(path), "calibration_file", "an existing OpenCV calibration file", "no such file")
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    K, dist = fs.getNode("camera_matrix").mat(), fs.getNode("distortion_coefficients").mat()
+    fs.release()
+    if K is None or dist is None or K.shape != (3, 3):
+        raise ConfigError(str(path), "calibration_file", "camera_matrix and distortion_coefficients", "missing nodes")
+    return K, dist.reshape(-1)[:5]
+
+
+def write_calibration(path: Path, K: np.ndarray, dist: np.ndarray, size: tuple[int, int], rms_px: float) -> None:
+    """Write intrinsics the way OpenCV's calibration samples do (FileStorage YAML)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", int(size[0]))
+    fs.write("image_height", int(size[1]))
+    fs.write("camera_matrix", np.asarray(K, float))
+    fs.write("distortion_coefficients", np.asarray(dist, float).reshape(1, -1))
+    fs.write("avg_reprojection_error", float(rms_px))
+    fs.release()

@@ -1,0 +1,88 @@
+"""Ball detection in one image with OpenCV, and its centre to sub-pixel precision.
+
+Colour threshold (the ball's orange in HSV), a morphological opening against speckle,
+contours, gates on area and circularity (lenient: motion blur stretches the ball), then the
+centre as the intensity-weighted centroid (image moments) of the blob's own pixels, which is
+sub-pixel and, for a blurred ball, the position at mid-exposure. A region of interest around
+the predicted pixel is searched first; the full frame when the ball is lost.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from app.schema import param
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Thresholds and gates of the ball detector."""
+
+    hsv_low: tuple[int, int, int] = param(ge=0, le=255)
+    hsv_high: tuple[int, int, int] = param(ge=0, le=255)
+    min_area_px: float = param(ge=0.0)
+    max_area_px: float = param(gt=0.0)
+    min_circularity: float = param(ge=0.0, le=1.0)  # 4 pi A / P^2: 1 for a disc
+    roi_half_px: int = param(ge=8, le=4096)  # half size of the search window around the prediction
+    opening_px: int = param(ge=1, le=15)  # structuring element of the opening
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A ball in an image: distorted pixel centre (x, y), area [px], circularity."""
+
+    px: np.ndarray
+    area: float
+    circularity: float
+
+
+class BallDetector:
+    def __init__(self, cfg: DetectorConfig) -> None:
+        self.cfg = cfg
+        self.kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (cfg.opening_px, cfg.opening_px))
+
+    def detect(self, frame: np.ndarray, predicted_px: np.ndarray | None = None) -> Detection | None:
+        """The ball in `frame` (BGR), searched near predicted_px first if given."""
+        if predicted_px is not None:
+            h, w = frame.shape[:2]
+            half = self.cfg.roi_half_px
+            x0 = int(np.clip(predicted_px[0] - half, 0, w - 1))
+            y0 = int(np.clip(predicted_px[1] - half, 0, h - 1))
+            x1, y1 = int(np.clip(predicted_px[0] + half, 1, w)), int(np.clip(predicted_px[1] + half, 1, h))
+            if x1 > x0 and y1 > y0:
+                found = self._search(frame[y0:y1, x0:x1], np.array([x0, y0], float), predicted_px)
+                if found is not None:
+                    return found
+        return self._search(frame, np.zeros(2), predicted_px)
+
+    def _search(self, image: np.ndarray, offset: np.ndarray, predicted: np.ndarray | None) -> Detection | None:
+        cfg = self.cfg
+        hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+        mask = cv2.inRange(hsv, np.array(cfg.hsv_low, np.uint8), np.array(cfg.hsv_high, np.uint8))
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self.kernel)
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        best, best_score = None, -np.inf
+        for contour in contours:
+            area = cv2.contourArea(contour)
+            perimeter = cv2.arcLength(contour, True)
+            if not cfg.min_area_px <= area <= cfg.max_area_px or perimeter <= 0:
+                continue
+            circularity = 4.0 * np.pi * area / perimeter**2
+            if circularity < cfg.min_circularity:
+                continue
+            x, y, w, h = cv2.boundingRect(contour)
+            x0, y0 = max(x - 2, 0), max(y - 2, 0)
+            patch = image[y0 : y + h + 2, x0 : x + w + 2].astype(np.float32)
+            # weight: how orange a pixel is (red minus blue), zero outside the ball's colour
+            weight = np.clip(patch[..., 2] - patch[..., 0] - 60.0, 0.0, None)
+            m = cv2.moments(weight)
+            if m["m00"] <= 0:
+                continue
+            centre = np.array([x0 + m["m10"] / m["m00"], y0 + m["m01"] / m["m00"]]) + offset
+            score = circularity * area if predicted is None else -float(np.linalg.norm(centre - predicted))
+            if score > best_score:
+                best, best_score = Detection(centre, float(area), float(circularity)), score
+        return best

@@ -1,0 +1,106 @@
+"""A synthetic camera for the simulator: the true ball drawn into each camera's image.
+
+The real detector runs on these frames, so the renderer does what a camera does to a ball:
+perspective size, shading (brighter at the centre, a specular highlight), motion blur over
+the exposure (the ball drawn at sub-exposure positions and averaged), sensor noise, and a
+cluttered static background; optional distractors (bright orange-ish blobs elsewhere).
+The ball is drawn with analytic edge coverage so its centroid is sub-pixel exact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from app.perception.camera import Camera
+from app.schema import param
+
+BALL_BGR = np.array([30.0, 140.0, 250.0])  # an orange ball
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """How synthetic frames look."""
+
+    blur_samples: int = param(ge=1, le=64)  # sub-exposure positions averaged for motion blur
+    noise_sigma: float = param(ge=0.0, le=50.0)  # sensor noise [grey levels]
+    clutter_shapes: int = param(ge=0, le=1000)  # rectangles and circles in the background
+    distractors: int = param(ge=0, le=10)  # orange-ish blobs that are not the ball
+    seed: int = param(ge=0)
+
+
+class Renderer:
+    """Frames of one camera; the background is fixed for the camera (seeded)."""
+
+    def __init__(self, camera: Camera, cfg: RenderConfig, ball_radius_m: float, exposure_s: float) -> None:
+        self.camera = camera
+        self.exposure = exposure_s
+        self.cfg = cfg
+        self.radius = ball_radius_m
+        self.rng = np.random.default_rng(cfg.seed)
+        w, h = camera.size
+        bg = np.zeros((h, w, 3), np.uint8)
+        bg[:] = (60, 70, 60)
+        for _ in range(cfg.clutter_shapes):
+            # any colour but the ball's orange (that is what distractors are for)
+            hsv = np.uint8([[[self.rng.integers(35, 170), self.rng.integers(0, 256), self.rng.integers(20, 220)]]])
+            colour = tuple(int(c) for c in cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0, 0])
+            x, y = int(self.rng.integers(0, w)), int(self.rng.integers(0, h))
+            if self.rng.random() < 0.5:
+                cv2.rectangle(
+                    bg,
+                    (x, y),
+                    (x + int(self.rng.integers(5, w // 6)), y + int(self.rng.integers(5, h // 6))),
+                    colour,
+                    -1,
+                )
+            else:
+                cv2.circle(bg, (x, y), int(self.rng.integers(3, 40)), colour, -1)
+        self.background = cv2.GaussianBlur(bg, (5, 5), 0)
+        self.distractors = [
+            (float(self.rng.uniform(0, w)), float(self.rng.uniform(0, h)), float(self.rng.uniform(3, 8)))
+            for _ in range(cfg.distractors)
+        ]
+
+    def render(self, p: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The frame (BGR uint8) of a ball at p [m] at mid-exposure, moving at v [m/s]."""
+        frame = self.background.astype(np.float32)
+        taus = ((np.arange(self.cfg.blur_samples) + 0.5) / self.cfg.blur_samples - 0.5) * self.exposure
+        positions = np.asarray(p, float) + np.outer(taus, v)
+        centres = self.camera.project(positions)
+        depth = self.camera.depth(positions)
+        f = 0.5 * (self.camera.K[0, 0] + self.camera.K[1, 1])
+        radii = f * self.radius / np.maximum(depth, 1e-3)
+        for cx, cy, r in self.distractors:
+            self._disc(frame, np.array([[cx, cy]]), np.array([r]), np.array([40.0, 120.0, 200.0]))
+        if np.all(depth > 0):
+            self._disc(frame, centres, radii, BALL_BGR)
+        if self.cfg.noise_sigma > 0:
+            frame += self.rng.normal(0.0, self.cfg.noise_sigma, frame.shape).astype(np.float32)
+        return np.clip(frame, 0, 255).astype(np.uint8)
+
+    def _disc(self, frame: np.ndarray, centres: np.ndarray, radii: np.ndarray, colour: np.ndarray) -> None:
+        h, w = frame.shape[:2]
+        r_max = float(radii.max()) + 2.0
+        lo = np.floor(centres.min(axis=0) - r_max).astype(int)
+        hi = np.ceil(centres.max(axis=0) + r_max).astype(int)
+        x0, y0 = max(lo[0], 0), max(lo[1], 0)
+        x1, y1 = min(hi[0], w), min(hi[1], h)
+        if x1 <= x0 or y1 <= y0:
+            return
+        ys, xs = np.mgrid[y0:y1, x0:x1].astype(np.float32)  # OpenCV: pixel centres at integer coordinates
+        cover = np.zeros(xs.shape, np.float32)
+        shade = np.zeros(xs.shape, np.float32)
+        for (cx, cy), r in zip(centres, radii, strict=True):
+            d = np.hypot(xs - cx, ys - cy)
+            c = np.clip(r - d + 0.5, 0.0, 1.0)  # analytic edge coverage
+            s = np.sqrt(np.clip(1.0 - (d / r) ** 2, 0.0, 1.0))  # Lambert-like shading
+            cover += c
+            shade += c * (0.55 + 0.45 * s)
+        cover /= len(radii)
+        shade /= len(radii)
+        patch = frame[y0:y1, x0:x1]
+        patch *= (1.0 - cover)[..., None]
+        patch += shade[..., None] * colour[None, None, :]

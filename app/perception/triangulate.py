@@ -1,0 +1,73 @@
+"""Triangulation of the ball from any number of synchronised views.
+
+Linear triangulation (DLT) in normalised image coordinates: each view adds the rows
+x P3 - P1 and y P3 - P2 of A X = 0, solved by SVD; then the reprojection error in pixels.
+A view whose residual is too large is dropped (while two or more remain); a point whose
+RMS residual stays too large is rejected.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.perception.camera import Camera
+
+
+@dataclass(frozen=True)
+class Triangulated:
+    p: np.ndarray  # world point [m]
+    residual_px: float  # RMS reprojection error
+    cameras: tuple[str, ...]
+
+
+def dlt(cameras: list[Camera], normalised: list[np.ndarray]) -> np.ndarray:
+    rows = []
+    for cam, (x, y) in zip(cameras, normalised, strict=True):
+        P = cam.P
+        rows += [x * P[2] - P[0], y * P[2] - P[1]]
+    _, _, vt = np.linalg.svd(np.array(rows))
+    X = vt[-1]
+    return X[:3] / X[3]
+
+
+def triangulate(cameras: list[Camera], pixels: list[np.ndarray], max_residual_px: float) -> Triangulated | None:
+    """The ball from its pixel centres in two or more cameras; None if they disagree."""
+    cams, px = list(cameras), [np.asarray(p, float) for p in pixels]
+    while len(cams) >= 2:
+        normalised = [c.normalise(p[None])[0] for c, p in zip(cams, px, strict=True)]
+        X = dlt(cams, normalised)
+        errors = np.array([np.linalg.norm(c.project(X[None])[0] - p) for c, p in zip(cams, px, strict=True)])
+        rms = float(np.sqrt(np.mean(errors**2)))
+        if rms <= max_residual_px and all(c.depth(X[None])[0] > 0 for c in cams):
+            return Triangulated(X, rms, tuple(c.name for c in cams))
+        if len(cams) == 2:
+            return None
+        worst = int(np.argmax(errors))
+        cams.pop(worst)
+        px.pop(worst)
+    return None
+
+
+def pair_by_time(stamps: dict[str, list[float]], tolerance_s: float) -> list[dict[str, int]]:
+    """Group frames of several cameras whose timestamps agree within tolerance_s.
+
+    stamps: camera -> sorted frame times. Returns, per group, camera -> frame index; the
+    first camera's frames are the reference, each other camera contributes its nearest frame.
+    """
+    names = list(stamps)
+    ref = names[0]
+    groups = []
+    for i, t in enumerate(stamps[ref]):
+        group = {ref: i}
+        for name in names[1:]:
+            times = np.asarray(stamps[name])
+            if times.size == 0:
+                continue
+            j = int(np.argmin(np.abs(times - t)))
+            if abs(times[j] - t) <= tolerance_s:
+                group[name] = j
+        if len(group) >= 2:
+            groups.append(group)
+    return groups
