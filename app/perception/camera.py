@@ -18,6 +18,8 @@ import numpy as np
 from app.errors import ConfigError
 from app.schema import param
 
+UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-10)
+
 
 @dataclass(frozen=True)
 class CameraConfig:
@@ -84,7 +86,9 @@ class Camera:
 
     def normalise(self, pixels: np.ndarray) -> np.ndarray:
         """Distorted pixels (n, 2) -> undistorted normalised coordinates (n, 2)."""
-        return cv2.undistortPoints(np.asarray(pixels, float).reshape(-1, 1, 2), self.K, self.dist).reshape(-1, 2)
+        pts = np.asarray(pixels, float).reshape(-1, 1, 2)
+        # iterate to convergence: the default five iterations leave pixels of error at the corners
+        return cv2.undistortPoints(pts, self.K, self.dist, None, None, None, UNDISTORT_CRITERIA).reshape(-1, 2)
 
 
 def read_calibration(path: Path) -> tuple[np.ndarray, np.ndarray]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 
@@ -110,3 +111,30 @@ def test_an_opencv_calibration_file_overrides_the_intrinsics(cfg, tmp_path):
     assert read_calibration(tmp_path / "ca.yaml")[0] == pytest.approx(K)
     cam = Camera.of("ca", replace(cfg.cameras["ca"], calibration_file="ca.yaml"), tmp_path)
     assert np.allclose(cam.K, K) and np.allclose(cam.dist, dist)
+
+
+def test_frame_sources_replay_a_video_file_and_render_the_simulated_ball(cfg, tmp_path):
+    from app.errors import DeviceError
+    from app.perception.sources import SyntheticSource, open_source
+
+    cam = Camera.of("ca", cfg.cameras["ca"])
+    renderer = Renderer(cam, cfg.perception.render, 0.02, 0.001)
+    video = tmp_path / "ca.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 200.0, cam.size)
+    for p in ([0.1, 0.5, 0.3], [0.1, 0.45, 0.3], [0.1, 0.4, 0.3]):
+        writer.write(renderer.render(np.array(p), np.zeros(3)))
+    writer.release()
+    source = open_source("ca", replace(cfg.cameras["ca"], source=str(video)), None)
+    frames = [source.read() for _ in range(4)]
+    source.close()
+    assert [f[0] for f in frames[:3]] == pytest.approx([0.0, 0.005, 0.01]) and frames[3] is None
+    found = BallDetector(cfg.perception.detector).detect(frames[2][1])
+    assert np.linalg.norm(found.px - cam.project(np.array([[0.1, 0.4, 0.3]]))[0]) < 1.0  # through MJPEG
+    sim = open_source("ca", cfg.cameras["ca"], renderer)
+    assert isinstance(sim, SyntheticSource) and sim.read() is None
+    sim.show(1.5, np.array([0.1, 0.4, 0.3]), np.zeros(3))
+    assert sim.read()[0] == 1.5
+    with pytest.raises(DeviceError, match=r"camera ca: video file .* does not exist"):
+        open_source("ca", replace(cfg.cameras["ca"], source="missing.avi"), None, tmp_path)
+    with pytest.raises(DeviceError, match="camera ca: cannot open source '7'"):
+        open_source("ca", replace(cfg.cameras["ca"], source="7"), None)
