@@ -76,6 +76,14 @@ class ArmModel:
     def within_limits(self, q: np.ndarray) -> bool:
         return bool(np.all(q >= self.q_min - 1e-9) and np.all(q <= self.q_max + 1e-9))
 
+    def _pose_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Racket centre, normal and (6, 7) Jacobian, world frame, from one kinematics pass."""
+        pin.computeJointJacobians(self.model, self.data, q)
+        pose = pin.updateFramePlacement(self.model, self.data, self.frame)
+        J = pin.getFrameJacobian(self.model, self.data, self.frame, pin.LOCAL_WORLD_ALIGNED)
+        R = self.R_ws
+        return R @ pose.translation + self.t_ws, R @ pose.rotation[:, 2], np.vstack([R @ J[:3], R @ J[3:]])
+
     def solve(self, centre: np.ndarray, normal: np.ndarray, q0: np.ndarray | None = None) -> IkResult:
         """Joint angles putting the racket centre at `centre` with face normal `normal` (world)."""
         cfg = self.cfg
@@ -83,19 +91,20 @@ class ArmModel:
         n_des = np.asarray(normal, float) / np.linalg.norm(normal)
         lam2 = cfg.ik_damping**2
         for _ in range(cfg.ik_iterations):
-            p, n = self.racket(q)
+            p, n, J = self._pose_and_jacobian(q)
             e_p = centre - p
             e_n = np.cross(n, n_des)  # rotation that turns n onto n_des (small angle)
             if np.linalg.norm(e_p) < cfg.ik_tolerance_m and np.linalg.norm(e_n) < cfg.ik_tolerance_m:
                 break
-            J = self.jacobian(q)
             # the normal only constrains rotations about axes perpendicular to it
-            basis = np.linalg.svd(np.eye(3) - np.outer(n, n))[0][:, :2]
-            task = np.vstack([J[:3], basis.T @ J[3:]])
-            err = np.concatenate([e_p, basis.T @ e_n])
+            basis = _perpendicular_basis(n)
+            task = np.vstack([J[:3], basis @ J[3:]])
+            err = np.concatenate([e_p, basis @ e_n])
+            gram = task @ task.T
             # damped least squares: dq = J^T (J J^T + lambda^2 I)^-1 e, plus a null-space pull
-            inv = task.T @ np.linalg.inv(task @ task.T + lam2 * np.eye(5))
-            null = np.eye(7) - np.linalg.pinv(task) @ task  # exact projector: the pull never fights the task
+            inv = task.T @ np.linalg.inv(gram + lam2 * np.eye(5))
+            # null-space projector (regularised only against singular poses): the pull never fights the task
+            null = np.eye(7) - task.T @ np.linalg.solve(gram + 1e-12 * np.eye(5), task)
             dq = inv @ err + cfg.ik_nullspace_gain * null @ (self.q_wait - q)
             q = np.clip(q + dq, self.q_min, self.q_max)
         p, n = self.racket(q)
@@ -109,8 +118,14 @@ class ArmModel:
     def joint_velocity(self, q: np.ndarray, v_racket: np.ndarray) -> np.ndarray:
         """Least-norm joint velocities [rad/s] moving the racket at v_racket [m/s] without turning
         its face normal (the spin about the normal is free)."""
-        J = self.jacobian(q)
-        n = self.racket(q)[1]
-        basis = np.linalg.svd(np.eye(3) - np.outer(n, n))[0][:, :2]
-        task = np.vstack([J[:3], basis.T @ J[3:]])
+        _, n, J = self._pose_and_jacobian(q)
+        task = np.vstack([J[:3], _perpendicular_basis(n) @ J[3:]])
         return np.linalg.pinv(task) @ np.concatenate([v_racket, np.zeros(2)])
+
+
+def _perpendicular_basis(n: np.ndarray) -> np.ndarray:
+    """(2, 3): two unit vectors perpendicular to the unit vector n (and to each other)."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    a = np.cross(n, helper)
+    a /= np.linalg.norm(a)
+    return np.vstack([a, np.cross(n, a)])
