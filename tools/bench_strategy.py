@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
@@ -24,13 +25,16 @@ def _synthetic_records(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np
     return np.hstack([p, v]), residual
 
 
-def _dwa_100k(cfg: Config) -> Callable[[], object]:
+def _dwa_100k(cfg: Config, order: int | None = None) -> Callable[[], object]:
     rng = np.random.default_rng(cfg.strategy.seed)
     n = 100_000
     pv, residual = _synthetic_records(n, rng)
     names = features_of(cfg.strategy.learning)
     x = np.column_stack([pv[:, 0], pv[:, 2], pv[:, 3:6], np.zeros(n), np.full(n, 0.45), np.zeros((n, len(names) - 7))])
-    est = DwaEstimator(x, residual, np.maximum(x.std(axis=0), 0.05), cfg.strategy.learning.settings())
+    settings = cfg.strategy.learning.settings()
+    if order is not None:
+        settings = replace(settings, order=order)
+    est = DwaEstimator(x, residual, np.maximum(x.std(axis=0), 0.05), settings)
     queries = itertools.cycle(x[rng.choice(n, 1000)] + rng.normal(0, 0.01, (1000, x.shape[1])))
     return lambda: est.estimate(next(queries))
 
@@ -59,6 +63,7 @@ def _plan(cfg: Config) -> Callable[[], object]:
 
 
 CASES = [
-    Case("strategy.dwa_100k", _dwa_100k, target_s=100e-6),
+    Case("strategy.dwa_100k", _dwa_100k, target_s=100e-6),  # the configured estimator (local linear)
+    Case("strategy.dwa_100k_average", lambda cfg: _dwa_100k(cfg, order=0), target_s=100e-6),  # the paper's
     Case("strategy.plan", _plan, target_s=1e-3),
 ]

@@ -64,6 +64,8 @@ class DwaEstimator:
         self._build()
 
     def _build(self) -> None:
+        d = self.x.shape[1]
+        self._slopes = (np.arange(1, d + 1), np.arange(1, d + 1))  # the gram's slope diagonal
         self.n_tree = len(self.x)
         self.tree = cKDTree(self.x) if self.n_tree else None
 
@@ -82,11 +84,14 @@ class DwaEstimator:
             k = min(s.k_neighbours, len(self.x))
             if self.n_tree:
                 dist, idx = self.tree.query(xq, k=min(k, self.n_tree))
-                idx, dist = np.append(np.atleast_1d(idx), tail), np.append(np.atleast_1d(dist), tail_d)
+                idx, dist = np.atleast_1d(idx), np.atleast_1d(dist)
+                if tail.size:  # merge the unindexed records (the tree's answer is already sorted)
+                    idx, dist = np.append(idx, tail), np.append(dist, tail_d)
+                    order = np.argsort(dist)[:k]
+                    idx, dist = idx[order], dist[order]
             else:
-                idx, dist = tail, tail_d
-            order = np.argsort(dist)[:k]
-            idx, dist = idx[order], dist[order]
+                order = np.argsort(tail_d)[:k]
+                idx, dist = tail[order], tail_d[order]
             return idx, dist, s.bandwidth_factor * max(float(dist[-1]), 1e-12)
         near = np.array(self.tree.query_ball_point(xq, s.fixed_radius), int) if self.n_tree else np.zeros(0, int)
         idx = np.append(near, tail[tail_d < s.fixed_radius])
@@ -108,21 +113,23 @@ class DwaEstimator:
             return Estimate(fallback, 0.0, 0)
         n_eff = total**2 / float(weights @ weights)
         confidence = n_eff / (n_eff + s.confidence_half)
-        mean = weights @ self.r[idx] / total
+        r = self.r[idx]
+        mean = weights @ r / total
         if s.order == 0 or idx.size <= self.x.shape[1] + 1:
             return Estimate(mean, confidence, int(idx.size))
         # locally weighted least squares: r ~ a + B (x - xq); a is the estimate at xq
-        dx = self.x[idx] - xq
-        design = np.column_stack([np.ones(idx.size), dx])
+        design = np.empty((idx.size, self.x.shape[1] + 1))
+        design[:, 0] = 1.0
+        design[:, 1:] = self.x[idx] - xq
         wd = design * weights[:, None]
         gram = design.T @ wd
-        gram[1:, 1:] += s.ridge * total * np.eye(dx.shape[1])
+        gram[self._slopes] += s.ridge * total
         try:
-            local = np.linalg.solve(gram, wd.T @ self.r[idx])[0]
+            local = np.linalg.solve(gram, wd.T @ r)[0]
         except np.linalg.LinAlgError:
             return Estimate(mean, confidence, int(idx.size))
-        used = weights > 0.0
-        low, high = self.r[idx][used].min(axis=0), self.r[idx][used].max(axis=0)
+        used = r[weights > 0.0]
+        low, high = used.min(axis=0), used.max(axis=0)
         if np.any(local < low) or np.any(local > high):  # extrapolating beyond the data: the average is safer
             return Estimate(mean, confidence, int(idx.size))
         return Estimate(local, confidence, int(idx.size))
