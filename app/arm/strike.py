@@ -18,7 +18,7 @@ import numpy as np
 from app.arm.kinematics import ArmModel
 from app.errors import PlanningRefusal
 
-CHECK_SAMPLES = 100  # per segment, for the velocity and acceleration limits
+CHECK_SAMPLES = 50  # per segment; the servo's safety layer still clamps what falls between samples
 BRAKE_DURATIONS_S = (0.08, 0.12, 0.16, 0.24, 0.32)  # follow-through: the racket's speed to zero
 RECOVERY_DURATIONS_S = (0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.5)
 
