@@ -13,13 +13,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from app.config.sections import Config
-from app.physics.model import PhysicsParams
+from app.physics.model import BallState, PhysicsParams
 from app.sim.ball_states import BallStates
 from app.sim.world import World
 from app.strategy.dwa import Estimate
 from app.strategy.learning import Learner
 from app.strategy.memory import Memory, ReturnRecord
 from app.strategy.planner import Planner, Refusal, nominal_landing
+from app.tracking.filter import BallTracker
 
 
 @dataclass
@@ -69,19 +70,28 @@ class Session:
         self.planner = Planner(cfg.strategy, planning, cfg.frames.landing, self.learner)
         self.rng = np.random.default_rng(seed)
 
-    def _incoming(self):
+    def _incoming(self) -> tuple[BallState, BallState]:
         while True:
-            i = int(self.rng.integers(len(self.balls)))
-            true = self.world.incoming(
-                self.balls.state(i), self.cfg.hitting.plane_y_m, self.cfg.hitting.bounces_allowed
-            )
+            start = self.balls.state(int(self.rng.integers(len(self.balls))))
+            true = self.world.incoming(start, self.cfg.hitting.plane_y_m, self.cfg.hitting.bounces_allowed)
             if true is not None:
-                return true
+                return start, true
+
+    def _perceive(self, start: BallState, true: BallState) -> BallState | None:
+        if self.cfg.world.perception == "noise":
+            return self.world.perceive(true, self.rng)
+        tracker = BallTracker(self.planning, self.cfg.tracker)  # the robot's tracker runs its own model
+        hit = self.cfg.hitting
+        return self.world.track(start, true, tracker, hit.plane_y_m, hit.bounces_allowed, self.rng)
 
     def play(self, law: str, cond: Condition) -> None:
         """One return under `law`, recorded in `cond` and (if it was observed) in the memory."""
-        true = self._incoming()
-        seen = self.world.perceive(true, self.rng)
+        start, true = self._incoming()
+        seen = self._perceive(start, true)
+        if seen is None:
+            cond.attempts += 1
+            cond.refusals["not_tracked"] = cond.refusals.get("not_tracked", 0) + 1
+            return
         plan = self.planner.plan(seen, self.cfg.mode, cid=self.cfg.experiment.cid, law=law)
         cond.attempts += 1
         if isinstance(plan, Refusal):

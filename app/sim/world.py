@@ -4,13 +4,15 @@ Systematic (scenario TOML): the true drag and Magnus coefficients differ from th
 ones; the incoming balls carry the real spins of the data set; the true rubber's restitution
 falls with the normal impact speed as measured on real rackets while the nominal model may
 take it constant; the table's restitution; a bias of the racket attitude.
-Random: perception noise on P_rein, motion noise on the executed racket velocity and
-attitude, noise on the observed landing point.
+Random: perception noise on P_rein (by default the real tracker run on noisy positions of
+the flight, as the robot gets it; or noise added to P_rein), motion noise on the executed
+racket velocity and attitude, noise on the observed landing point.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -18,8 +20,11 @@ from scipy.spatial.transform import Rotation
 from app.physics.model import BallState, PhysicsParams
 from app.physics.prediction import landing, plane_crossing
 from app.physics.racket import RacketCommand, hit
+from app.physics.trajectory import Stop, fly
 from app.schema import param
 from app.strategy.learning import Law
+from app.tracking.filter import BallTracker
+from app.tracking.hitting import predict_hit
 
 
 @dataclass(frozen=True)
@@ -33,6 +38,10 @@ class WorldConfig:
     # the true rubber: [normal impact speed m/s, restitution] points (measured on real rackets)
     racket_restitution_table: tuple[tuple[float, float], ...] = param(min_length=1, ge=0.0)
     racket_bias_deg: tuple[float, float] = param(ge=-20.0, le=20.0)  # attitude bias about x, about z
+    perception: Literal["tracker", "noise"]  # P_rein from the real tracker on noisy observations, or noise on it
+    observation_sigma_m: float = param(ge=0.0, le=0.1)  # triangulation noise per axis (tracker) [m]
+    observation_rate_hz: float = param(gt=0.0, le=2000.0)  # camera rate (tracker)
+    plan_lead_s: float = param(gt=0.0, le=1.0)  # the plan is made this long before the hit (tracker) [s]
     perception_sigma_p_m: float = param(ge=0.0, le=0.1)  # noise on the perceived P_rein position
     perception_sigma_v_mps: float = param(ge=0.0, le=1.0)  # noise on the perceived velocity
     perceive_spin: bool  # the tracker estimates spin (else the planner sees none)
@@ -98,6 +107,30 @@ class World:
         v = true_state.v + rng.normal(0.0, c.perception_sigma_v_mps, 3)
         w = true_state.w + rng.normal(0.0, c.perception_sigma_w_radps, 3) if c.perceive_spin else np.zeros(3)
         return BallState(true_state.t, p, v, w)
+
+    def track(
+        self,
+        start: BallState,
+        crossing: BallState,
+        tracker: BallTracker,
+        plane_y: float,
+        bounces_allowed: int,
+        rng: np.random.Generator,
+    ) -> BallState | None:
+        """P_rein as the robot gets it: the tracker fed with noisy positions of the true flight
+        at the camera rate, asked plan_lead_s before the crossing. None if it has no prediction."""
+        c = self.cfg
+        state, period = start, 1.0 / c.observation_rate_hz
+        t = start.t + period
+        while t <= crossing.t - c.plan_lead_s:
+            state = fly(state, self.physics, Stop(bounces_allowed=bounces_allowed, until_t=t)).state
+            tracker.update(t, state.p + rng.normal(0.0, c.observation_sigma_m, 3))
+            t += period
+        pred = predict_hit(tracker, plane_y, bounces_allowed)
+        if pred is None:
+            return None
+        w = pred.w_in if c.perceive_spin else np.zeros(3)
+        return BallState(pred.t_hit, pred.p_hit, pred.v_in, w)
 
     def execute(self, true_state: BallState, racket: RacketCommand, rng: np.random.Generator) -> Outcome:
         """Strike the true ball with the racket as the arm really moves it, fly the return."""

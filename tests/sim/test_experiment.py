@@ -59,3 +59,22 @@ def test_experiment_command_prints_the_table_and_json(capsys, tmp_path):
     assert set(summary["conditions"]["full"]) == {"n", "mean_y", "std_y", "mean_error", "hit_rate"}
     assert any(line.startswith("full ") for line in lines)
     assert {p.name for p in tmp_path.iterdir()} == {"landing_none.png", "landing_full.png", "error_surface.png"}
+
+
+@pytest.mark.usefixtures("shared_data")
+def test_the_experiment_can_perceive_p_rein_through_the_real_tracker(shared_data):
+    import numpy as np
+
+    from app.sim.experiment import Session
+
+    cfg = load_config([], ["world.perception=tracker"])
+    balls = load_ball_states(shared_data / cfg.sim.ball_states).towards_robot()
+    session = Session(cfg, balls, cfg.physics, seed=1)
+    errors = []
+    for _ in range(20):
+        start, true = session._incoming()
+        seen = session._perceive(start, true)
+        if seen is not None:
+            errors.append(np.hypot(*(seen.p - true.p)[[0, 2]]))
+    assert len(errors) >= 15
+    assert np.median(errors) < 0.03  # the tracker's prediction 150 ms ahead, matched world
