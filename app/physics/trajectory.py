@@ -64,6 +64,15 @@ def fly(state: BallState, physics: PhysicsParams, stop: Stop) -> Flight:
     plane = stop.plane_y
     if stop.until_t is not None:
         t_end = min(t_end, stop.until_t)
+    if s[IZ] < r and s[5] < 0.0 and on_table(s[0], s[IY], table):
+        # the state starts in contact with the table (an estimate a little below the surface):
+        # the ball is bouncing now, not flying through the table
+        contact = BallState(t, np.array([s[0], s[1], r]), np.array(s[3:6]), np.array(s[6:9]))
+        if len(bounces) >= stop.bounces_allowed:
+            return Flight("landed", contact, ())
+        bounces.append(contact)
+        v_out, w_out = bounce(contact.v, contact.w, table, ball)
+        s = (s[0], s[1], r, *map(float, v_out), *map(float, w_out))
     while t < t_end:
         h = min(physics.integration.dt_s, t_end - t)
         s1 = rk4_step(s, h, c)

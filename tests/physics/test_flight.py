@@ -116,3 +116,11 @@ def test_batch_prediction_agrees_with_one_ball_at_a_time(cfg, shared_data):
         assert batch.s[row, :3] == pytest.approx(one.state.p, abs=1e-12)
         assert batch.bounces[row] == len(one.bounces)
     assert batch.ended("plane").mean() > 0.8  # most real incoming balls reach the hitting plane
+
+
+def test_a_state_a_little_below_the_surface_bounces_instead_of_flying_through_the_table(cfg):
+    # a tracker's estimate at the moment of contact can sit a few millimetres inside the table
+    inside = BallState.of(0.0, [0.0, -0.9, 0.005], [0.0, -4.0, -3.0])
+    flight = fly(inside, cfg.physics, Stop(plane_y=-1.2, bounces_allowed=1))
+    assert flight.end == "plane" and len(flight.bounces) == 1
+    assert flight.state.p[2] > 0.05 and flight.state.v[2] > 0
