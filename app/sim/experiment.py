@@ -25,7 +25,8 @@ from app.tracking.filter import BallTracker
 
 @dataclass
 class Condition:
-    """Landing points (landing frame Y, Z) [m] of one condition and how many hit the half."""
+    """Landing points (landing frame Y, Z) [m] of the returns that crossed the net, and how many
+    of all attempts landed on the opponent's half (refusals, net balls, short balls are misses)."""
 
     target_yz: np.ndarray
     attempts: int = 0
@@ -102,7 +103,8 @@ class Session:
         cond.estimates.append(plan.estimate)
         if out.end not in ("landed", "off_table"):
             return  # into the net: no landing point to learn from
-        cond.landed_yz.append(self.cfg.frames.landing.from_world([*out.landed_xy, 0.0])[1:])
+        if out.landed_xy[1] > 0.0:  # the statistics are of returns that crossed the net (misses: hit rate)
+            cond.landed_yz.append(self.cfg.frames.landing.from_world([*out.landed_xy, 0.0])[1:])
         expected = nominal_landing(seen, plan.racket, self.planning)
         if expected is None:
             return
