@@ -15,8 +15,7 @@ import numpy as np
 from app.config import Config
 from app.sim.ball_states import load_ball_states, shared_data_dir
 from app.sim.one_ball import play_one_ball
-
-COMFORT_POINT_LANDING = (0.0, 1.9, 0.4)  # paper's P_OO in the landing frame [X, Y, Z] (m)
+from app.strategy.planner import Planner
 
 
 def register(sub, common: argparse.ArgumentParser) -> dict:
@@ -32,18 +31,18 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
     if cfg.sim.incoming_only:
         balls = balls.towards_robot()
     rng = np.random.default_rng(cfg.sim.seed)
-    target = cfg.frames.landing.to_world(COMFORT_POINT_LANDING)
+    planner = Planner(cfg.strategy, cfg.physics, cfg.frames.landing)  # no learning: the world is the model
     errors, returned = [], 0
     for k, i in enumerate(rng.choice(len(balls), size=args.balls, replace=False)):
-        out = play_one_ball(balls.state(int(i)), target, cfg)
+        out = play_one_ball(balls.state(int(i)), planner, cfg)
         if out.refusal:
             line = f"ball {k:3d} (id {balls.ids[i]}): no return: {out.refusal}"
         else:
             returned += out.end == "landed" and out.landed is not None and out.landed.p[1] > 0
             errors.append(out.error_m)
-            sol, rk = out.solution, out.racket
+            sol, rk = out.plan.solution, out.plan.racket
             line = (
-                f"ball {k:3d} (id {balls.ids[i]}): P_rein t={out.p_rein.t:.3f}s "
+                f"ball {k:3d} (id {balls.ids[i]}, Cid {out.plan.cid:.3f}): P_rein t={out.p_rein.t:.3f}s "
                 f"p=({out.p_rein.p[0]:+.3f},{out.p_rein.p[1]:+.3f},{out.p_rein.p[2]:+.3f}) "
                 f"|v_out|={np.linalg.norm(sol.v_out):.2f} m/s racket {rk.speed:.2f} m/s "
                 f"-> {out.end} at ({out.landed.p[0]:+.3f},{out.landed.p[1]:+.3f}) "
