@@ -60,9 +60,9 @@ def solve_racket(
     """Racket normal and velocity (along the normal) that turn (v_in, w_in) into v_out.
 
     Starts from the frictionless answer (the impulse is along n, so n is along v_out - v_in)
-    and solves the full model with scipy's hybrid Powell method; `guess` (the answer for a
-    nearly equal problem) replaces that start. Raises PlanningRefusal when no racket motion
-    produces v_out.
+    and solves the full model with scipy's hybrid Powell method. From a `guess` (the answer for
+    a nearly equal problem) a few Newton-Broyden steps usually suffice, so they are tried first.
+    Raises PlanningRefusal when no racket motion produces v_out.
     """
     dv = v_out - v_in
     norm = float(np.linalg.norm(dv))
@@ -85,9 +85,33 @@ def solve_racket(
     def residual(x: np.ndarray) -> np.ndarray:
         return hit(v_in, w_in, command(x), params, ball)[0] - v_out
 
-    sol = root(residual, np.array([0.0, 0.0, s0]), method="hybr", options={"xtol": 1e-13})
-    cmd = command(sol.x)
-    miss = float(np.linalg.norm(residual(sol.x)))
+    x = np.array([0.0, 0.0, s0])
+    if guess is not None:
+        x = _newton_broyden(residual, x, tol_mps)
+    if x is None or guess is None:
+        x = root(residual, np.array([0.0, 0.0, s0]), method="hybr", options={"xtol": 1e-13}).x
+    cmd = command(x)
+    miss = float(np.linalg.norm(residual(x)))
     if miss > tol_mps or float((v_in - cmd.velocity) @ cmd.normal) >= 0.0:
         raise PlanningRefusal("racket_unsolvable", f"no racket motion gives v_out (miss {miss:.3g} m/s)")
     return cmd
+
+
+def _newton_broyden(residual, x: np.ndarray, tol: float, iterations: int = 8) -> np.ndarray | None:
+    """Newton steps with a finite-difference Jacobian kept up to date by Broyden's update;
+    None if they do not converge (the caller falls back to scipy's hybrid method)."""
+    r = residual(x)
+    jac = np.empty((3, 3))
+    for k in range(3):
+        dx = np.zeros(3)
+        dx[k] = 1e-7
+        jac[:, k] = (residual(x + dx) - r) / 1e-7
+    for _ in range(iterations):
+        if np.max(np.abs(r)) < 0.1 * tol:
+            return x
+        step = -np.linalg.solve(jac, r)
+        x = x + step
+        r_new = residual(x)
+        jac += np.outer(r_new - r - jac @ step, step) / (step @ step)
+        r = r_new
+    return x if np.max(np.abs(r)) < 0.1 * tol else None
