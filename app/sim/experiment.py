@@ -18,8 +18,8 @@ from app.sim.ball_states import BallStates
 from app.sim.world import World
 from app.strategy.dwa import Estimate
 from app.strategy.learning import Learner
-from app.strategy.memory import Memory, ReturnRecord
-from app.strategy.planner import Planner, Refusal, nominal_landing
+from app.strategy.memory import Memory
+from app.strategy.planner import Planner, Refusal
 from app.tracking.filter import BallTracker
 
 
@@ -105,22 +105,9 @@ class Session:
             return  # into the net: no landing point to learn from
         if out.landed_xy[1] > 0.0:  # the statistics are of returns that crossed the net (misses: hit rate)
             cond.landed_yz.append(self.cfg.frames.landing.from_world([*out.landed_xy, 0.0])[1:])
-        expected = nominal_landing(seen, plan.racket, self.planning)
-        if expected is None:
-            return
-        self.learner.add(
-            ReturnRecord(
-                t=true.t,
-                p_rein=seen.p,
-                v_rein=seen.v,
-                w_rein=seen.w,
-                target_xy=plan.target_xy,
-                v_out=plan.v_out,
-                dv_out=plan.dv_out,
-                landed_xy=out.observed_xy,
-                residual_xy=out.observed_xy - expected,
-            )
-        )
+        record = self.planner.record(seen, plan, out.observed_xy)
+        if record is not None:
+            self.learner.add(record)
 
 
 def run_experiment(cfg: Config, balls: BallStates) -> ExperimentResult:

@@ -31,6 +31,7 @@ from app.strategy.designation import (
 )
 from app.strategy.dwa import Estimate
 from app.strategy.learning import Learner, LearningConfig, correction, query
+from app.strategy.memory import ReturnRecord
 from app.strategy.region import CID_MIN, LandingRegion, RegionConfig
 
 if TYPE_CHECKING:
@@ -152,6 +153,25 @@ class Planner:
             return Plan(cid, target_yz, target_xy, sol.v_out, dv, racket, sol, estimate, q)
         except PlanningRefusal as refusal:
             return Refusal(refusal.reason, refusal.detail)
+
+    def record(self, p_rein: BallState, plan: Plan, observed_xy: np.ndarray) -> ReturnRecord | None:
+        """The memory record of an executed plan whose landing was observed at observed_xy [m]:
+        the residual of the nominal model for the command actually sent (None if that
+        command would not even reach the table in the nominal model)."""
+        expected = nominal_landing(p_rein, plan.racket, self.physics)
+        if expected is None:
+            return None
+        return ReturnRecord(
+            t=p_rein.t,
+            p_rein=p_rein.p,
+            v_rein=p_rein.v,
+            w_rein=p_rein.w,
+            target_xy=plan.target_xy,
+            v_out=plan.v_out,
+            dv_out=plan.dv_out,
+            landed_xy=np.asarray(observed_xy, float),
+            residual_xy=np.asarray(observed_xy, float) - expected,
+        )
 
     def _settle_spin(self, p_rein: BallState, target_xy, free: dict, w_out: np.ndarray, dv: np.ndarray):
         """The nominal solution, R_h for V_out + dv, and the outgoing spin, at their fixed point."""
