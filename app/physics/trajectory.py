@@ -143,6 +143,7 @@ def cross_plane_batch(
         bounces=np.zeros(n, int),
     )
     work = _Work(np.arange(n), list(out.s.T.copy()), out.t.copy(), out.bounces.copy(), np.ones(n, bool))
+    _start_in_contact(work, out, stop, physics)
     t_end = float(t0) + physics.integration.max_flight_s
     py = stop.plane_y
     while work.rows.size:
@@ -165,6 +166,25 @@ def cross_plane_batch(
             out.t[work.rows[late]], out.bounces[work.rows[late]] = work.t[late], work.bounces[late]
         work.keep(~(ended | late))
     return out
+
+
+def _start_in_contact(work: _Work, out: BatchFlight, stop: Stop, physics: PhysicsParams) -> None:
+    """Balls that start a little inside the table, moving down, bounce now (as in `fly`)."""
+    ball, table = physics.ball, physics.table
+    s = work.s
+    inside = (s[IZ] < ball.radius_m) & (s[5] < 0.0) & on_table(s[0], s[IY], table)
+    if not inside.any():
+        return
+    s[IZ][inside] = ball.radius_m
+    if stop.bounces_allowed == 0:
+        out.end[inside] = END_CODES.index("landed")
+        out.s[inside] = np.stack([x[inside] for x in s], axis=1)
+        work.alive &= ~inside
+        return
+    v_out, w_out = bounce(np.stack(s[3:6], axis=1)[inside], np.stack(s[6:9], axis=1)[inside], table, ball)
+    for k in range(3):
+        s[3 + k][inside], s[6 + k][inside] = v_out[:, k], w_out[:, k]
+    work.bounces[inside] += 1
 
 
 @dataclass

@@ -124,3 +124,24 @@ def test_a_state_a_little_below_the_surface_bounces_instead_of_flying_through_th
     flight = fly(inside, cfg.physics, Stop(plane_y=-1.2, bounces_allowed=1))
     assert flight.end == "plane" and len(flight.bounces) == 1
     assert flight.state.p[2] > 0.05 and flight.state.v[2] > 0
+
+
+def test_the_batch_also_bounces_states_that_start_in_contact(cfg):
+    states = [
+        BallState.of(0.0, [0.0, -0.9, 0.005], [0.0, -4.0, -3.0]),
+        BallState.of(0.0, [0.1, 1.0, 0.3], [0.0, -6.0, 1.2]),
+    ]
+    stop = Stop(plane_y=-1.2, bounces_allowed=1)
+    batch = cross_plane_batch(
+        np.array([s.p for s in states]),
+        np.array([s.v for s in states]),
+        np.array([s.w for s in states]),
+        0.0,
+        cfg.physics,
+        stop,
+    )
+    for row, state in enumerate(states):
+        one = fly(state, cfg.physics, stop)
+        assert END_CODES[batch.end[row]] == one.end
+        assert batch.s[row, :3] == pytest.approx(one.state.p, abs=1e-9)
+        assert batch.bounces[row] == len(one.bounces)
