@@ -108,14 +108,3 @@ def components(state: BallState) -> Components:
 def state_of(t: float, s: Components) -> BallState:
     """A BallState from components (floats or 0-d values)."""
     return BallState(float(t), np.array(s[0:3], float), np.array(s[3:6], float), np.array(s[6:9], float))
-
-
-def fly_for(state: BallState, duration_s: float, ball: BallParams, dt_s: float) -> BallState:
-    """Free flight (no table, no net) for exactly `duration_s` seconds, in equal RK4 steps."""
-    n = max(1, int(np.ceil(duration_s / dt_s - 1e-9)))
-    h = duration_s / n
-    c = Coefficients.of(ball)
-    s = components(state)
-    for _ in range(n):
-        s = rk4_step(s, h, c)
-    return state_of(state.t + duration_s, s)

@@ -16,7 +16,6 @@ from app.config.sections import Config
 from app.physics.model import BallState, PhysicsParams
 from app.sim.ball_states import BallStates
 from app.sim.world import World
-from app.strategy.dwa import Estimate
 from app.strategy.learning import Learner
 from app.strategy.memory import Memory
 from app.strategy.planner import Planner, Refusal
@@ -32,7 +31,6 @@ class Condition:
     attempts: int = 0
     hits: int = 0
     landed_yz: list[np.ndarray] = field(default_factory=list)
-    estimates: list[Estimate] = field(default_factory=list)
     refusals: dict[str, int] = field(default_factory=dict)
 
     def summary(self) -> dict:
@@ -100,7 +98,6 @@ class Session:
             return
         out = self.world.execute(true, plan.racket, self.rng)
         cond.hits += out.on_opponent_half
-        cond.estimates.append(plan.estimate)
         if out.end not in ("landed", "off_table"):
             return  # into the net: no landing point to learn from
         if out.landed_xy[1] > 0.0:  # the statistics are of returns that crossed the net (misses: hit rate)

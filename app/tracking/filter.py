@@ -96,7 +96,8 @@ class BallTracker:
         s = flight.state
         return np.concatenate([s.p, s.v, s.w]), len(flight.bounces)
 
-    def _jacobian(self, x: np.ndarray, dt: float) -> np.ndarray:
+    def transition(self, x: np.ndarray, dt: float) -> np.ndarray:
+        """F (9, 9): the linearised flight over dt [s] from state x, second order in dt."""
         # A = d[v, a(v, w), -k_w w] / d[p, v, w] (paper-notes flight model)
         b = self.physics.ball
         v, w = x[3:6], x[6:9]
@@ -125,7 +126,7 @@ class BallTracker:
                 F[:, k] = (self._propagate(ekf.x + dx, self.t, dt)[0] - x_new) / FD_STEP[k]
             self.bounces += 1
         else:
-            F = self._jacobian(ekf.x, dt)
+            F = self.transition(ekf.x, dt)
         q = np.zeros((9, 9))
         qa = c.sigma_accel_mps2**2
         # white acceleration: Q for (p, v) per axis; random walk on w

@@ -35,7 +35,7 @@ def predict_hit(tracker: BallTracker, plane_y: float, bounces_allowed: int) -> H
     crossing = plane_crossing(state, tracker.physics, plane_y, remaining)
     if crossing is None:
         return None
-    phi = tracker._jacobian(tracker.ekf.x, crossing.t - state.t)
+    phi = tracker.transition(tracker.ekf.x, crossing.t - state.t)
     P = (phi @ tracker.ekf.P @ phi.T)[0:6, 0:6]
     v = crossing.v
     project = np.eye(6)

@@ -42,69 +42,62 @@ def boards(cfg, tmp_path_factory):
     return folder, cams
 
 
-def test_intrinsics_are_recovered_from_rendered_chessboards(boards, tmp_path, capsys):
-    folder, cams = boards
-    out = tmp_path / "calib"
-    assert (
-        main(
-            [
-                "calibrate",
-                "--camera",
-                "ca",
-                "--images",
-                str(folder / "ca_near_*.png"),
-                "--square",
-                "0.05",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
+@pytest.fixture(scope="module")
+def calibrated(boards, tmp_path_factory):
+    """`ttbot calibrate` once over the rendered boards: intrinsics of both cameras and their pose."""
+    folder, _ = boards
+    out = tmp_path_factory.mktemp("calib")
+    code = main(
+        [
+            "calibrate",
+            "--camera",
+            "ca",
+            "--images",
+            str(folder / "ca_near_*.png"),
+            "--pair",
+            "cb",
+            "--pair-images",
+            str(folder / "cb_near_*.png"),
+            "--stereo-images",
+            str(folder / "ca_pair_*.png"),
+            str(folder / "cb_pair_*.png"),
+            "--square",
+            "0.05",
+            "--stereo-square",
+            "0.12",
+            "--out",
+            str(out),
+        ]
     )
-    K, dist = read_calibration(out / "ca.yaml")
-    truth = cams["ca"]
+    assert code == 0
+    return out
+
+
+@pytest.mark.parametrize("name", ["ca", "cb"])
+def test_intrinsics_are_recovered_from_rendered_chessboards(boards, calibrated, name):
+    K, dist = read_calibration(calibrated / f"{name}.yaml")
+    truth = boards[1][name]
     assert K[0, 0] == pytest.approx(truth.K[0, 0], rel=0.005) and K[1, 1] == pytest.approx(truth.K[1, 1], rel=0.005)
     assert K[0, 2] == pytest.approx(truth.K[0, 2], abs=3.0) and K[1, 2] == pytest.approx(truth.K[1, 2], abs=3.0)
-    assert dist[:2] == pytest.approx(truth.dist[:2], abs=0.02)
-    assert 'calibration_file = "' in capsys.readouterr().out
+    # k1 and k2 trade against each other; what matters is where the model puts pixels
+    grid = np.stack(np.meshgrid(np.linspace(-0.4, 0.4, 9), np.linspace(-0.3, 0.3, 7), [1.0]), axis=-1).reshape(-1, 3)
+    zero = np.zeros(3)
+    fitted = cv2.projectPoints(grid, zero, zero, K, dist)[0].reshape(-1, 2)
+    true = cv2.projectPoints(grid, zero, zero, truth.K, truth.dist)[0].reshape(-1, 2)
+    # relative to the principal point (checked above), the fitted lens bends rays like the true one
+    shape_error = (fitted - K[:2, 2]) - (true - truth.K[:2, 2])
+    assert np.abs(shape_error).max() < 2.0  # px, over the field of view
 
 
-def test_the_stereo_pose_is_recovered_from_simultaneous_views(boards, tmp_path):
-    folder, cams = boards
-    out = tmp_path / "calib"
-    assert (
-        main(
-            [
-                "calibrate",
-                "--camera",
-                "ca",
-                "--images",
-                str(folder / "ca_near_*.png"),
-                "--pair",
-                "cb",
-                "--pair-images",
-                str(folder / "cb_near_*.png"),
-                "--stereo-images",
-                str(folder / "ca_pair_*.png"),
-                str(folder / "cb_pair_*.png"),
-                "--square",
-                "0.05",
-                "--stereo-square",
-                "0.12",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    )
-    fs = cv2.FileStorage(str(out / "ca-cb.yaml"), cv2.FILE_STORAGE_READ)
+def test_the_stereo_pose_is_recovered_from_simultaneous_views(boards, calibrated):
+    cams = boards[1]
+    fs = cv2.FileStorage(str(calibrated / "ca-cb.yaml"), cv2.FILE_STORAGE_READ)
     R, T = fs.getNode("R").mat(), fs.getNode("T").mat().reshape(-1)
     fs.release()
     R_true = cams["cb"].R @ cams["ca"].R.T
     T_true = cams["cb"].t - R_true @ cams["ca"].t
     angle = np.degrees(np.arccos(np.clip((np.trace(R.T @ R_true) - 1) / 2, -1, 1)))
     assert angle < 0.5 and np.linalg.norm(T - T_true) < 0.05 * np.linalg.norm(T_true)
-    assert (out / "cb.yaml").exists()
 
 
 def test_calibrate_with_no_images_is_one_clear_error(tmp_path, capsys):

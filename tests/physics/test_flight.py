@@ -8,11 +8,20 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from app.physics.flight import fly_for
+from app.physics.flight import Coefficients, components, rk4_step, state_of
 from app.physics.model import BallState
 from app.physics.prediction import landing, plane_crossing
 from app.physics.trajectory import END_CODES, Stop, cross_plane_batch, fly
 from app.sim.ball_states import load_ball_states
+
+
+def fly_for(state: BallState, duration_s: float, ball, dt_s: float) -> BallState:
+    """Free flight (no table) for exactly duration_s in equal RK4 steps of about dt_s."""
+    n = int(np.ceil(duration_s / dt_s - 1e-9))
+    s, c = components(state), Coefficients.of(ball)
+    for _ in range(n):
+        s = rk4_step(s, duration_s / n, c)
+    return state_of(state.t + duration_s, s)
 
 
 def reference_rhs(ball):
