@@ -44,13 +44,35 @@ def overlays(args: argparse.Namespace) -> list[str]:
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, Handler]]:
-    from tools import arm_cmd, bench, calibrate_cmd, config_cmd, experiment_cmd, predict_cmd, sim_cmd, strategy_cmd
+    from tools import (
+        arm_cmd,
+        bench,
+        calibrate_cmd,
+        config_cmd,
+        experiment_cmd,
+        predict_cmd,
+        replay_cmd,
+        service_cmd,
+        sim_cmd,
+        strategy_cmd,
+    )
 
     parser = argparse.ArgumentParser(prog="ttbot", description="Competitive table-tennis robot.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     common = config_args()
     handlers: dict[str, Handler] = {}
-    for module in (config_cmd, bench, sim_cmd, strategy_cmd, experiment_cmd, predict_cmd, arm_cmd, calibrate_cmd):
+    for module in (
+        config_cmd,
+        bench,
+        sim_cmd,
+        service_cmd,
+        replay_cmd,
+        strategy_cmd,
+        experiment_cmd,
+        predict_cmd,
+        arm_cmd,
+        calibrate_cmd,
+    ):
         handlers.update(module.register(sub, common))
     return parser, handlers
 

@@ -1,69 +1,179 @@
-"""`ttbot sim`: the main job on the built-in physics stub.
+"""`ttbot sim`: the whole system in real time on the built-in physics stub, then its summary.
 
-Until the services exist this runs the one-ball physics demo (app/sim/one_ball.py) on real
-incoming balls: predict P_rein, plan a return to the opponent's comfortable point, strike,
-land, and summarise the landing errors.
+Every service runs as its own process (tools/supervisor.py) on a private runtime folder, the
+arm on simulated CiA 402 drives over the virtual CAN bus, the cameras rendered by the capture
+process from the stub's true ball. When the stub has played N rallies the processes are
+stopped and the session's MCAP recording is summarised (app/record/summary.py): balls
+incoming and returned, landing error, points, the longest rally and the latency from a
+frame's capture to the arm's new setpoint. A PNG plots the landing points.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import tempfile
+import time
+from pathlib import Path
 
-import numpy as np
+import zmq
 
+from app.bus.messages import Heartbeat, SimEvent
 from app.config import Config
-from app.sim.ball_states import load_ball_states, shared_data_dir
-from app.sim.one_ball import play_one_ball
-from app.strategy.planner import Planner
+from app.errors import TtbotError
+from app.record.session import SessionReader
+from app.record.summary import SessionSummary, summarise
+from app.strategy.designation import to_world
+from app.strategy.region import LandingRegion
+from services.registry import ROBOT
+from services.transport import Subscriber, endpoint
+from tools.supervisor import Supervisor
+
+START_TIMEOUT_S = 60.0
 
 
 def register(sub, common: argparse.ArgumentParser) -> dict:
-    p = sub.add_parser("sim", parents=[common], help="run the robot on the built-in physics stub")
-    p.add_argument("--balls", type=int, default=10, help="incoming balls to return")
+    p = sub.add_parser("sim", parents=[common], help="run the whole robot on the built-in physics stub")
+    p.add_argument("--rallies", type=int, default=5, help="rallies to play (default 5)")
+    p.add_argument("--max-rally", type=int, default=5, help="a rally ends after this many returns (default 5)")
     p.add_argument("--mode", choices=["cooperative", "competitive"], help="mode overlay")
     p.add_argument("--json", action="store_true", help="one JSON object on the last line")
+    p.add_argument("--out", default=None, help="folder for the recording, logs and plot (default data_dir/sessions)")
     return {"sim": run}
 
 
+def _config_argv(args: argparse.Namespace, extra: list[str]) -> list[str]:
+    from tools.service_cmd import config_argv
+
+    return config_argv(args) + [a for s in extra for a in ("--set", s)]
+
+
 def run(args: argparse.Namespace, cfg: Config) -> int:
-    balls = load_ball_states(shared_data_dir(cfg.paths) / cfg.sim.ball_states)
-    if cfg.sim.incoming_only:
-        balls = balls.towards_robot()
-    rng = np.random.default_rng(cfg.sim.seed)
-    planner = Planner(cfg.strategy, cfg.physics, cfg.frames.landing)  # no learning: the world is the model
-    errors, returned = [], 0
-    for k, i in enumerate(rng.choice(len(balls), size=args.balls, replace=False)):
-        out = play_one_ball(balls.state(int(i)), planner, cfg)
-        if out.refusal:
-            line = f"ball {k:3d} (id {balls.ids[i]}): no return: {out.refusal}"
+    if args.rallies < 1 or args.max_rally < 1:
+        raise TtbotError("--rallies and --max-rally must be at least 1")
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out_dir = Path(args.out) if args.out else Path(cfg.paths.data_dir) / cfg.recorder.folder
+    out_dir.mkdir(parents=True, exist_ok=True)
+    recording = out_dir / f"sim-{stamp}.mcap"
+    runtime = Path(tempfile.mkdtemp(prefix="ttbot-sim-"))
+    extra = [
+        f"sim.rally.rallies={args.rallies}",
+        f"sim.rally.max_rally={args.max_rally}",
+        f'recorder.file="{recording}"',
+        f'bus.runtime_dir="{runtime}"',
+        "can.simulated=true",
+    ]
+    from app.config import load_config
+    from tools.cli import overlays
+
+    cfg = load_config(overlays(args), [*args.set, *extra])
+    sup = Supervisor([*ROBOT, "sim"], _config_argv(args, extra), log_dir=out_dir / f"sim-{stamp}-logs")
+    ctx = zmq.Context()
+    sub = Subscriber(
+        ctx, [endpoint(e, cfg.bus) for e in cfg.bus.endpoints.values()], ["sys.heartbeat", "sim.event"], 1000
+    )
+    say = (lambda *_: None) if args.json else (lambda line: print(line, flush=True))
+    done, problems = False, []
+    try:
+        sup.start(list(ROBOT))
+        running = _wait_running(sub, sup, set(ROBOT), START_TIMEOUT_S)
+        if running != set(ROBOT):
+            problems.append(f"not running after {START_TIMEOUT_S:.0f} s: {sorted(set(ROBOT) - running)}")
         else:
-            returned += out.end == "landed" and out.landed is not None and out.landed.p[1] > 0
-            errors.append(out.error_m)
-            sol, rk = out.plan.solution, out.plan.racket
-            line = (
-                f"ball {k:3d} (id {balls.ids[i]}, Cid {out.plan.cid:.3f}): P_rein t={out.p_rein.t:.3f}s "
-                f"p=({out.p_rein.p[0]:+.3f},{out.p_rein.p[1]:+.3f},{out.p_rein.p[2]:+.3f}) "
-                f"|v_out|={np.linalg.norm(sol.v_out):.2f} m/s racket {rk.speed:.2f} m/s "
-                f"-> {out.end} at ({out.landed.p[0]:+.3f},{out.landed.p[1]:+.3f}) "
-                f"error {out.error_m * 1e3:.3f} mm, net clearance {sol.net_clearance_m:.3f} m"
-            )
-        if not args.json:
-            print(line)
-    err = np.array([e for e in errors if np.isfinite(e)])
-    summary = {
-        "incoming": args.balls,
-        "returned": int(returned),
-        "return_rate": returned / args.balls if args.balls else 0.0,
-        "landing_error_mean": float(err.mean()) if err.size else None,
-        "landing_error_max": float(err.max()) if err.size else None,
-        "mode": cfg.mode.name,
-    }
+            sup.start(["sim"])
+            say(f"ttbot sim: {args.rallies} rallies of at most {args.max_rally} returns, {cfg.mode.name} mode")
+            done = _play(sub, sup, args, say, problems)
+    finally:
+        sub.close()
+        ctx.term()
+        sup.stop()
+    reader = SessionReader(recording)
+    summary = summarise(r.msg for r in reader)
+    result = summary.as_dict() | {"mode": cfg.mode.name, "recording": str(recording), "completed": done}
+    if problems:
+        result["problems"] = problems
+    plot = out_dir / f"sim-{stamp}-landings.png"
+    _plot(summary, cfg, plot)
+    result["plot"] = str(plot)
     if args.json:
-        print(json.dumps(summary))
+        print(json.dumps(result))
     else:
+        _print(result)
+    return 0 if done else 1
+
+
+def _wait_running(sub: Subscriber, sup: Supervisor, names: set[str], timeout_s: float) -> set[str]:
+    running: set[str] = set()
+    deadline = time.monotonic() + timeout_s
+    while running != names and time.monotonic() < deadline:
+        sup.poll()
+        if sub.socket.poll(100):
+            for msg in sub.receive():
+                if isinstance(msg, Heartbeat) and msg.state == "running":
+                    running.add(msg.service)
+    return running
+
+
+def _play(sub: Subscriber, sup: Supervisor, args: argparse.Namespace, say, problems: list[str]) -> bool:
+    # a generous wall-clock limit: a rally exchange takes ~1.5 s
+    deadline = time.monotonic() + 120.0 + args.rallies * (3.0 + 2.5 * args.max_rally)
+    while time.monotonic() < deadline:
+        for line in sup.poll():
+            problems.append(line)
+            say(f"ttbot sim: {line}")
+        if not sub.socket.poll(200):
+            continue
+        for msg in sub.receive():
+            if not isinstance(msg, SimEvent):
+                continue
+            if msg.kind == "done":
+                return True
+            if msg.kind == "rally_end":
+                say(f"rally {msg.rally}: {msg.returns} returns")
+    problems.append("the session did not finish in time")
+    return False
+
+
+def _print(r: dict) -> None:
+    lat = r["latency_ms"]
+    err = r["landing_error_mean"]
+    print(
+        f"incoming {r['incoming']}, returned {r['returned']} ({100 * r['return_rate']:.1f} %), "
+        f"points won {r['points_won']} lost {r['points_lost']}, longest rally {r['longest_rally']}"
+    )
+    if err is not None:
+        print(f"landing error to the target: mean {100 * err:.1f} cm, std {100 * r['landing_error_std']:.1f} cm")
+    if lat["n"]:
         print(
-            f"{returned}/{args.balls} balls returned onto the opponent's half; "
-            f"landing error mean {summary['landing_error_mean']} m (nominal model: the world is the model)"
+            f"latency frame capture -> arm setpoint: p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms "
+            f"({lat['n']} commands)"
         )
-    return 0
+    if r["misses"]:
+        print("robot lost points: " + ", ".join(f"{k} x{v}" for k, v in r["misses"].items()))
+    print(f"recording {r['recording']}; plot {r['plot']}")
+
+
+def _plot(summary: SessionSummary, cfg: Config, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    region = LandingRegion.of(cfg.strategy.region)
+    poly = np.array([to_world(cfg.frames.landing, v)[:2] for v in region.vertices])
+    fig, ax = plt.subplots(figsize=(5, 6))
+    t = cfg.physics.table
+    ax.add_patch(plt.Rectangle((-t.width_m / 2, 0), t.width_m, t.length_m / 2, fill=False, color="k"))
+    ax.fill(poly[:, 0], poly[:, 1], alpha=0.15, label="landing region")
+    if summary.landings:
+        pts = np.array(summary.landings)
+        ax.plot(pts[:, 0], pts[:, 1], ".", ms=4, label="landing points")
+        ax.plot(pts[:, 2], pts[:, 3], "x", color="r", label="targets")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_aspect("equal")
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(f"{summary.returned}/{summary.incoming} returned")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

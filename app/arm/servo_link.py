@@ -141,6 +141,10 @@ class ServoLink:
         tpdo.add_variable("Statusword")
         tpdo.add_variable("Position actual value")
         tpdo.trans_type, tpdo.enabled = 1, True  # sent at every SYNC
+        velocity = node.tpdo[2]  # a CAN frame holds 8 bytes: the velocity goes in a second TPDO
+        velocity.clear()
+        velocity.add_variable("Velocity actual value")
+        velocity.trans_type, velocity.enabled = 1, True
         node.rpdo.save()
         node.tpdo.save()
 
@@ -158,6 +162,15 @@ class ServoLink:
     def positions(self) -> np.ndarray:
         """Measured joint positions [rad] from the last TPDOs."""
         return np.array([n.tpdo[1]["Position actual value"].raw for n in self.nodes], float) / self.scale
+
+    def velocities(self) -> np.ndarray:
+        """Measured joint velocities [rad/s] from the last TPDOs."""
+        return np.array([n.tpdo[2]["Velocity actual value"].raw for n in self.nodes], float) / self.scale
+
+    def sampled_at(self) -> float:
+        """When the oldest of the last position TPDOs arrived [s] (time.time())."""
+        stamps = [n.tpdo[1].timestamp for n in self.nodes]
+        return min(stamps) if all(stamps) else time.time()
 
     def states(self) -> list[str]:
         return [n.state for n in self.nodes]
@@ -192,6 +205,18 @@ class ServoLink:
             node.rpdo[1]["Controlword"].raw = ENABLE_OPERATION
             node.rpdo[1]["Target position"].raw = int(target)
             node.rpdo[1].transmit()
+        return q
+
+    def take_sync(self) -> None:
+        """From now on `cycle` produces the SYNC: setpoint then SYNC, once per servo cycle, so
+        every drive applies exactly one new setpoint per SYNC whatever the host's timing jitter."""
+        self.network.sync.stop()
+
+    def cycle(self, q_cmd: np.ndarray) -> np.ndarray | None:
+        """One servo cycle after take_sync: send the setpoint, then the SYNC that applies it."""
+        q = self.send(q_cmd)
+        if q is not None:
+            self.network.sync.transmit()
         return q
 
     def quick_stop(self, reason: str) -> None:

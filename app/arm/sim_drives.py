@@ -141,6 +141,8 @@ class SimulatedDrive:
             self.position = round(self.position + self.velocity * self.period)
         self._publish()
         self.node.tpdo[1].transmit()
+        if self.node.tpdo[2].enabled:
+            self.node.tpdo[2].transmit()
 
     def _publish(self) -> None:
         self._set("Position actual value", self.position)
@@ -149,6 +151,9 @@ class SimulatedDrive:
         if tpdo.enabled:
             tpdo["Statusword"].raw = STATUSWORD[self.state]
             tpdo["Position actual value"].raw = self.position
+        tpdo2 = self.node.tpdo[2]
+        if tpdo2.enabled:
+            tpdo2["Velocity actual value"].raw = int(self.velocity)
 
 
 def start_drives(

@@ -81,7 +81,13 @@ class Strike:
         times = np.arange(self.segments[0].t0, self.t_end + 1e-12, period_s)
         if times[-1] < self.t_end:
             times = np.append(times, self.t_end)
-        return times, np.array([self.at(float(t)) for t in times])
+        q = np.empty((len(times), 7))
+        start = 0
+        for k, seg in enumerate(self.segments):
+            stop = len(times) if k == len(self.segments) - 1 else int(np.searchsorted(times, seg.t1, side="right"))
+            q[start:stop] = seg.at(times[start:stop])
+            start = stop
+        return times, q
 
 
 def _first_within_limits(arm: ArmModel, make, durations, what: str) -> Quintic:
@@ -109,6 +115,23 @@ def _check(arm: ArmModel, seg: Quintic, what: str) -> None:
         raise PlanningRefusal(
             "acceleration_limit", f"the {what} needs {np.max(np.abs(ddq) / arm.ddq_max):.2f}x the joint acceleration"
         )
+
+
+def face_centre(p_ball: np.ndarray, normal: np.ndarray, ball_radius_m: float) -> np.ndarray:
+    """The racket centre whose face (the plane through it, normal `normal`) touches a ball centred at p_ball [m]."""
+    return np.asarray(p_ball, float) - ball_radius_m * np.asarray(normal, float)
+
+
+def plan_recovery(arm: ArmModel, t0: float, q0: np.ndarray, dq0: np.ndarray) -> Strike:
+    """Back to the waiting posture from (q0, dq0) at t0, the shortest way within the limits."""
+    zero = np.zeros(7)
+    recovery = _first_within_limits(
+        arm,
+        lambda d: Quintic.between(t0, t0 + d, q0, dq0, zero, arm.q_wait, zero, zero),
+        RECOVERY_DURATIONS_S,
+        "recovery",
+    )
+    return Strike((recovery,), arm.q_wait.copy(), zero)
 
 
 def plan_strike(

@@ -134,6 +134,9 @@ class ArmState(Message):
     dq: Vec7  # joint velocities [rad/s]
     drive_states: tuple[str, ...] = param(length=7)  # CiA 402 state of each drive
     fault: str = ""  # "" when healthy, else why the arm stopped
+    command_seq: int = param(0, ge=0)  # sequence number of the arm.command in force (0: none yet)
+    command_t_capture: float = param(0.0, ge=0.0)  # that command's capture time [s]
+    command_applied_t: float = param(0.0, ge=0.0)  # when it became the servo's setpoint source [s]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -170,6 +173,23 @@ class SimTruth(Message):
     w: Vec3
 
 
+@dataclass(frozen=True, kw_only=True)
+class SimEvent(Message):
+    """Simulation only: what happened to the true ball (the referee's view of a rally)."""
+
+    topic: ClassVar[str] = "sim.event"
+    t: float = param(ge=0.0)
+    kind: (
+        str  # "incoming", "robot_hit", "landed", "opponent_return", "opponent_miss", "robot_miss", "rally_end", "done"
+    )
+    rally: int = param(ge=0)  # rally number, from 1
+    returns: int = param(ge=0)  # the robot's returns in this rally so far
+    ball_id: int = param(ge=0)
+    p: Vec3 = (0.0, 0.0, 0.0)  # where it happened [m] (the true landing point for "landed")
+    on_opponent_half: bool = False  # for "landed": the return landed on the opponent's half
+    detail: str = ""  # why (a miss, the end of a rally)
+
+
 TOPICS: dict[str, type[Message]] = {
     cls.topic: cls
     for cls in (
@@ -184,5 +204,6 @@ TOPICS: dict[str, type[Message]] = {
         FsmState,
         Heartbeat,
         SimTruth,
+        SimEvent,
     )
 }

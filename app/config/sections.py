@@ -8,12 +8,15 @@ from typing import Literal
 from app.arm.kinematics import ArmConfig
 from app.arm.posture import PostureConfig
 from app.arm.servo_link import CanConfig
+from app.errors import SchemaError
 from app.frames import Transform
+from app.fsm.machine import FsmConfig
 from app.perception.camera import CameraConfig
 from app.perception.detect import DetectorConfig
 from app.perception.render import RenderConfig
 from app.physics.model import PhysicsParams
 from app.schema import param
+from app.sim.stub import OpponentConfig, RallyConfig
 from app.sim.world import ExperimentConfig, WorldConfig
 from app.strategy.planner import StrategyConfig
 from app.tracking.filter import TrackerConfig
@@ -75,6 +78,26 @@ class SimConfig:
     seed: int = param(ge=0)
     ball_states: str  # JSON of real ball states, relative to paths.shared_data_dir
     incoming_only: bool  # keep only states flying towards the robot (v_y < 0)
+    rally: RallyConfig
+    opponent: OpponentConfig
+
+
+@dataclass(frozen=True)
+class CaptureConfig:
+    """The capture process."""
+
+    cameras: tuple[str, ...] = param(min_length=2)  # cameras it reads (names in [cameras])
+    min_cameras: int = param(ge=2, le=16)  # a ball seen by fewer is not triangulated
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """The session recorder (MCAP)."""
+
+    folder: str  # recordings, under paths.data_dir
+    file: str  # record to this file instead ("" = folder/session-<date>-<time>.mcap)
+    chunk_size_bytes: int = param(ge=1024, le=64 << 20)  # a SIGKILL loses at most the chunk being written
+    services: tuple[str, ...] = param(min_length=1)  # publishers it records (every topic of each)
 
 
 @dataclass(frozen=True)
@@ -107,3 +130,18 @@ class Config:
     bus: BusConfig
     paths: PathsConfig
     sim: SimConfig
+    fsm: FsmConfig
+    capture: CaptureConfig
+    recorder: RecorderConfig
+
+    def __post_init__(self) -> None:
+        unknown = [c for c in self.capture.cameras if c not in self.cameras]
+        if unknown:
+            raise SchemaError("capture.cameras", f"names of [cameras] tables ({', '.join(self.cameras)})", unknown)
+        if self.capture.min_cameras > len(self.capture.cameras):
+            raise SchemaError(
+                "capture.min_cameras", f"at most the {len(self.capture.cameras)} cameras", self.capture.min_cameras
+            )
+        missing = [s for s in self.recorder.services if s not in self.bus.endpoints]
+        if missing:
+            raise SchemaError("recorder.services", f"names of bus.endpoints ({', '.join(self.bus.endpoints)})", missing)

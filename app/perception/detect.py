@@ -28,6 +28,7 @@ class DetectorConfig:
     min_circularity: float = param(ge=0.0, le=1.0)  # 4 pi A / P^2: 1 for a disc
     roi_half_px: int = param(ge=8, le=4096)  # half size of the search window around the prediction
     opening_px: int = param(ge=1, le=15)  # structuring element of the opening
+    coarse_factor: int = param(ge=1, le=8)  # a lost ball is searched at 1/factor resolution first (1: full)
 
 
 @dataclass(frozen=True)
@@ -56,10 +57,30 @@ class BallDetector:
                 found = self._search(frame[y0:y1, x0:x1], np.array([x0, y0], float), predicted_px)
                 if found is not None:
                     return found
-        return self._search(frame, np.zeros(2), predicted_px)
+        f = self.cfg.coarse_factor
+        if f == 1:
+            return self._search(frame, np.zeros(2), predicted_px)
+        # the whole frame at 1/f resolution finds the blob cheaply; its centre is then measured at full resolution
+        small = cv2.resize(frame, None, fx=1.0 / f, fy=1.0 / f, interpolation=cv2.INTER_AREA)
+        coarse = self._search(small, np.zeros(2), None if predicted_px is None else predicted_px / f, scale=f)
+        if coarse is None:
+            return None
+        return self._refine(frame, coarse, f)
 
-    def _search(self, image: np.ndarray, offset: np.ndarray, predicted: np.ndarray | None) -> Detection | None:
+    def _refine(self, frame: np.ndarray, coarse: Detection, f: int) -> Detection | None:
+        """The blob found at 1/f resolution, measured in a full-resolution window around it."""
+        h, w = frame.shape[:2]
+        c, half = coarse.px * f + (f - 1) / 2.0, self.cfg.roi_half_px
+        x0, y0 = int(np.clip(c[0] - half, 0, w - 1)), int(np.clip(c[1] - half, 0, h - 1))
+        x1, y1 = int(np.clip(c[0] + half, 1, w)), int(np.clip(c[1] + half, 1, h))
+        return self._search(frame[y0:y1, x0:x1], np.array([x0, y0], float), c)
+
+    def _search(
+        self, image: np.ndarray, offset: np.ndarray, predicted: np.ndarray | None, scale: int = 1
+    ) -> Detection | None:
+        """The best blob in `image` (pixel offset `offset` in the frame); areas gated at 1/scale^2."""
         cfg = self.cfg
+        min_area, max_area = cfg.min_area_px / scale**2, cfg.max_area_px / scale**2
         hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
         mask = cv2.inRange(hsv, np.array(cfg.hsv_low, np.uint8), np.array(cfg.hsv_high, np.uint8))
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self.kernel)
@@ -68,7 +89,7 @@ class BallDetector:
         for contour in contours:
             area = cv2.contourArea(contour)
             perimeter = cv2.arcLength(contour, True)
-            if not cfg.min_area_px <= area <= cfg.max_area_px or perimeter <= 0:
+            if not min_area <= area <= max_area or perimeter <= 0:
                 continue
             circularity = 4.0 * np.pi * area / perimeter**2
             if circularity < cfg.min_circularity:

@@ -64,22 +64,71 @@ class Renderer:
             for _ in range(cfg.distractors)
         ]
 
-    def render(self, p: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """The frame (BGR uint8) of a ball at p [m] at mid-exposure, moving at v [m/s]."""
-        frame = self.background.astype(np.float32)
+        self._live: np.ndarray | None = None  # render_live's frame buffer
+        self._live_background: np.ndarray | None = None
+        self._drawn: tuple[int, int, int, int] | None = None  # the patch the ball was drawn in last
+
+    def _ball(self, p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Pixel centres and radii of the ball at the sub-exposure positions (None: behind the camera)."""
         taus = ((np.arange(self.cfg.blur_samples) + 0.5) / self.cfg.blur_samples - 0.5) * self.exposure
         positions = np.asarray(p, float) + np.outer(taus, v)
-        centres = self.camera.project(positions)
         depth = self.camera.depth(positions)
+        if not np.all(depth > 0):
+            return None
         f = 0.5 * (self.camera.K[0, 0] + self.camera.K[1, 1])
-        radii = f * self.radius / np.maximum(depth, 1e-3)
+        return self.camera.project(positions), f * self.radius / np.maximum(depth, 1e-3)
+
+    def _noise(self, shape: tuple[int, ...]) -> np.ndarray:
+        return self.rng.normal(0.0, self.cfg.noise_sigma, shape).astype(np.float32)
+
+    def _with_distractors(self) -> np.ndarray:
+        frame = self.background.astype(np.float32)
         for cx, cy, r in self.distractors:
             self._disc(frame, np.array([[cx, cy]]), np.array([r]), np.array([40.0, 120.0, 200.0]))
-        if np.all(depth > 0):
-            self._disc(frame, centres, radii, BALL_BGR)
+        return frame
+
+    def render(self, p: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The frame (BGR uint8) of a ball at p [m] at mid-exposure, moving at v [m/s]."""
+        frame = self._with_distractors()
+        ball = self._ball(p, v)
+        if ball is not None:
+            self._disc(frame, *ball, BALL_BGR)
         if self.cfg.noise_sigma > 0:
-            frame += self.rng.normal(0.0, self.cfg.noise_sigma, frame.shape).astype(np.float32)
+            frame += self._noise(frame.shape)
         return np.clip(frame, 0, 255).astype(np.uint8)
+
+    def render_live(self, p: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """`render` at camera rates: the same ball, shading, blur and noise around it, but the rest
+        of the frame (background, distractors) carries one frozen draw of the sensor noise, and
+        the frame is a buffer reused by the next call (as a camera driver's ring buffer is)."""
+        if self._live is None:
+            base = self._with_distractors()
+            if self.cfg.noise_sigma > 0:
+                base += self._noise(base.shape)
+            self._live_background = np.clip(base, 0, 255).astype(np.uint8)
+            self._live = self._live_background.copy()
+        if self._drawn is not None:
+            x0, y0, x1, y1 = self._drawn
+            self._live[y0:y1, x0:x1] = self._live_background[y0:y1, x0:x1]
+            self._drawn = None
+        ball = self._ball(p, v)
+        if ball is None:
+            return self._live
+        centres, radii = ball
+        h, w = self._live.shape[:2]
+        r_max = float(radii.max()) + 2.0
+        x0, y0 = (max(int(np.floor(c - r_max)), 0) for c in centres.min(axis=0))
+        x1, y1 = (int(np.ceil(c + r_max)) for c in centres.max(axis=0))
+        x1, y1 = min(x1, w), min(y1, h)
+        if x1 <= x0 or y1 <= y0:
+            return self._live
+        patch = self.background[y0:y1, x0:x1].astype(np.float32)
+        self._disc(patch, centres - np.array([x0, y0], float), radii, BALL_BGR)
+        if self.cfg.noise_sigma > 0:
+            patch += self._noise(patch.shape)
+        self._live[y0:y1, x0:x1] = np.clip(patch, 0, 255).astype(np.uint8)
+        self._drawn = (x0, y0, x1, y1)
+        return self._live
 
     def _disc(self, frame: np.ndarray, centres: np.ndarray, radii: np.ndarray, colour: np.ndarray) -> None:
         h, w = frame.shape[:2]

@@ -71,7 +71,8 @@ class VideoSource(FrameSource):
 
 
 class SyntheticSource(FrameSource):
-    """The renderer: the simulator sets the true ball, `read` draws it at that time."""
+    """The renderer: the simulator sets the true ball, `read` draws it at that time (the
+    renderer's real-time path: the frame is a buffer reused by the next read)."""
 
     def __init__(self, name: str, renderer: Renderer) -> None:
         self.name = name
@@ -85,7 +86,7 @@ class SyntheticSource(FrameSource):
         if self.truth is None:
             return None
         t, p, v = self.truth
-        return t, self.renderer.render(p, v)
+        return t, self.renderer.render_live(p, v)
 
 
 def open_source(name: str, cfg: CameraConfig, renderer: Renderer | None, base_dir: Path | None = None) -> FrameSource:

@@ -56,6 +56,7 @@ class StrategyConfig:
     designation: DesignationConfig
     competitive: CompetitiveConfig
     learning: LearningConfig
+    use_spin_estimate: bool  # plan with the tracker's spin estimate of P_rein (else zero spin)
 
 
 @dataclass(frozen=True)

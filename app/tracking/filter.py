@@ -53,6 +53,7 @@ class BallTracker:
     def __init__(self, physics: PhysicsParams, cfg: TrackerConfig) -> None:
         self.physics = physics
         self.cfg = cfg
+        self.starts = 0  # tracks started so far (a new value means a new ball)
         self.reset()
 
     def reset(self) -> None:
@@ -62,6 +63,8 @@ class BallTracker:
         self.misses = 0
         self.gated = 0
         self.bounces = 0
+        self.last_bounce: BallState | None = None  # the estimate at its last table contact
+        self.rejected: list[tuple[float, np.ndarray]] = []  # the gated observations since the last accepted one
 
     @property
     def active(self) -> bool:
@@ -90,11 +93,12 @@ class BallTracker:
         ekf.P = np.diag([c.sigma_meas_m**2] * 3 + [c.sigma_v0_mps**2] * 3 + [c.sigma_spin0_radps**2] * 3)
         ekf.R = np.eye(3) * c.sigma_meas_m**2
         self.ekf, self.t, self.pending = ekf, ts[-1], []
+        self.starts += 1
 
-    def _propagate(self, x: np.ndarray, t0: float, dt: float) -> tuple[np.ndarray, int]:
+    def _propagate(self, x: np.ndarray, t0: float, dt: float) -> tuple[np.ndarray, tuple[BallState, ...]]:
         flight = fly(BallState(t0, x[0:3], x[3:6], x[6:9]), self.physics, Stop(bounces_allowed=1, until_t=t0 + dt))
         s = flight.state
-        return np.concatenate([s.p, s.v, s.w]), len(flight.bounces)
+        return np.concatenate([s.p, s.v, s.w]), flight.bounces
 
     def transition(self, x: np.ndarray, dt: float) -> np.ndarray:
         """F (9, 9): the linearised flight over dt [s] from state x, second order in dt."""
@@ -125,6 +129,7 @@ class BallTracker:
                 dx[k] = FD_STEP[k]
                 F[:, k] = (self._propagate(ekf.x + dx, self.t, dt)[0] - x_new) / FD_STEP[k]
             self.bounces += 1
+            self.last_bounce = bounced[-1]
         else:
             F = self.transition(ekf.x, dt)
         q = np.zeros((9, 9))
@@ -159,9 +164,15 @@ class BallTracker:
         if float(y @ np.linalg.solve(S, y)) > self.cfg.gate_chi2:  # Mahalanobis gate
             self.misses += 1
             self.gated += 1
+            self.rejected.append((t, z))
             if self.misses >= self.cfg.max_misses:
+                # the track is over; what it rejected is most likely the next ball (a hit reversed it)
+                rejected = self.rejected
                 self.reset()
+                for tr, zr in rejected:
+                    self.update(tr, zr)
             return False
         self.misses = 0
+        self.rejected = []
         ekf.update(z, HJacobian=lambda _x: H, Hx=lambda x: x[0:3])
         return True

@@ -21,6 +21,7 @@ from app.bus.messages import (
     Message,
     PlanReply,
     PlanRequest,
+    SimEvent,
     SimTruth,
 )
 from app.bus.wire import SCHEMA_VERSION, Decoder, encode, stamp
@@ -48,6 +49,7 @@ SAMPLES: list[Message] = [
     FsmState(t=1.0, state="tracking", previous="waiting", reason="ball seen"),
     Heartbeat(service="tracker", t=1.0, state="running", counters={"decoded": 3, "dropped": 0}),
     SimTruth(t=1.0, ball_id=1, p=(0.0, 1.0, 0.3), v=(0.0, -5.0, 0.0), w=(0.0, 0.0, 0.0)),
+    SimEvent(t=1.0, kind="landed", rally=1, returns=2, ball_id=4, p=(0.1, 0.8, 0.02), on_opponent_half=True),
 ]
 
 

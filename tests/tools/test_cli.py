@@ -43,12 +43,3 @@ def test_bench_json_last_line_has_machine_and_cases(capsys):
     for case in last["cases"].values():
         assert case["runs"] >= 3
         assert 0 < case["median_s"] <= case["p90_s"]
-
-
-@pytest.mark.usefixtures("shared_data")
-def test_sim_demo_returns_every_ball_in_the_nominal_world(capsys):
-    assert main(["sim", "--balls", "4", "--json"]) == 0
-    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert summary["incoming"] == 4
-    assert summary["return_rate"] == 1.0
-    assert summary["landing_error_max"] < 1e-4

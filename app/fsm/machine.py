@@ -1,0 +1,261 @@
+"""The robot's state machine: waiting, tracking, striking, recovery, and fault.
+
+Pure: every input is a call with the current time, every output a list of messages (plan
+requests, arm commands, fsm.state transitions) for the service shell to send. The states and
+transitions are a table for `transitions` (trigger, source, dest), like canopen's CiA 402 table;
+guards are the methods that decide which trigger to fire, each with the reason it publishes.
+
+- waiting: the arm rests in the waiting posture; a hitting-plane prediction starts tracking.
+- tracking: the ball is followed; at plan_lead_s before the hit the strategy engine is asked
+  for a return (P_rein = the prediction); a refusal, a late or lost ball lets it go.
+- striking: the stroke is commanded; each new prediction moves its hit point and time (from
+  the commanded state, until freeze_s before the hit), one refined plan at replan_lead_s.
+- recovery: after the hit the arm follows through and returns to the waiting posture; a new
+  incoming ball may already be tracked.
+- fault: the arm reported a fault; left when it reports healthy again.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from transitions import Machine
+
+from app.arm.kinematics import ArmModel
+from app.arm.strike import Strike, face_centre, plan_recovery, plan_strike
+from app.bus.messages import ArmCommand, ArmState, BallPrediction, FsmState, Message, PlanReply, PlanRequest
+from app.errors import PlanningRefusal
+from app.schema import param
+
+STATES = ["waiting", "tracking", "striking", "recovery", "fault"]
+
+TRANSITIONS = [
+    # trigger, source, dest
+    ("ball_seen", ["waiting", "recovery"], "tracking"),
+    ("let_go", "tracking", "waiting"),
+    ("strike", "tracking", "striking"),
+    ("hit_done", "striking", "recovery"),
+    ("rested", "recovery", "waiting"),
+    ("arm_fault", ["waiting", "tracking", "striking", "recovery"], "fault"),
+    ("arm_ok", "fault", "recovery"),
+]
+
+logging.getLogger("transitions").setLevel(logging.WARNING)  # our own log line says each transition
+
+
+@dataclass(frozen=True)
+class FsmConfig:
+    """Timing of the state machine [s]."""
+
+    plan_lead_s: float = param(gt=0.0, le=2.0)  # ask for the return this long before the hit
+    replan_lead_s: float = param(ge=0.0, le=1.0)  # one refined plan this long before the hit (0: none)
+    min_stroke_s: float = param(gt=0.05, le=1.0)  # a stroke from rest needs at least this long
+    freeze_s: float = param(ge=0.0, le=0.5)  # no change of the stroke closer to the hit than this
+    correction_min_m: float = param(ge=0.0, le=0.1)  # smaller hit-point changes are not sent [m]
+    lost_timeout_s: float = param(gt=0.0, le=5.0)  # no prediction this long while tracking: lost
+    plan_timeout_s: float = param(gt=0.0, le=5.0)  # no reply this long: let the ball go
+    command_lead_s: float = param(ge=0.0, le=0.1)  # a new trajectory starts this far ahead of now
+    servo_period_s: float = param(gt=0.0, le=0.1)  # knot spacing of arm commands
+
+
+@dataclass
+class Ball:
+    """The ball being played."""
+
+    ball_id: int
+    prediction: BallPrediction
+    seen_t: float  # when its last prediction came [s]
+    request_id: int = 0  # the plan request in flight (0: none)
+    requested_t: float = 0.0
+    plans: int = 0  # plans requested so far
+    reply: PlanReply | None = None
+
+
+class RobotFsm:
+    """The state machine's rules. Call the on_* methods; each returns the messages to send."""
+
+    state: str  # set by transitions
+
+    def __init__(self, cfg: FsmConfig, arm: ArmModel, mode: str, ball_radius_m: float) -> None:
+        self.cfg = cfg
+        self.arm = arm
+        self.ball_radius_m = ball_radius_m
+        self.mode = mode
+        self.machine = Machine(
+            model=self,
+            states=STATES,
+            transitions=[{"trigger": t, "source": s, "dest": d} for t, s, d in TRANSITIONS],
+            initial="waiting",
+            auto_transitions=False,
+        )
+        self.ball: Ball | None = None
+        self.trajectory: Strike | None = None  # what the arm was last commanded
+        self.arm_state: ArmState | None = None
+        self.next_request = 1
+        self.counters: dict[str, int] = {"strikes": 0, "let_go": 0, "corrections": 0, "refused": 0, "other_ball": 0}
+        self._out: list[Message] = []
+        self._capture = 0.0
+
+    # -- transitions ---------------------------------------------------------------------
+
+    def _fire(self, trigger: str, now: float, reason: str) -> None:
+        previous = self.state
+        getattr(self, trigger)()
+        self._out.append(FsmState(t=now, state=self.state, previous=previous, reason=reason, t_capture=self._capture))
+
+    def _flush(self) -> list[Message]:
+        out, self._out = self._out, []
+        return out
+
+    # -- inputs --------------------------------------------------------------------------
+
+    def on_prediction(self, pred: BallPrediction, now: float) -> list[Message]:
+        """A hitting-plane prediction (P_rein) of an incoming ball."""
+        self._capture = pred.t_capture
+        if self.state in ("waiting", "recovery"):
+            if pred.t_hit - now < self.cfg.min_stroke_s:
+                return self._flush()  # too late to play this one: not worth a transition
+            self.ball = Ball(pred.ball_id, pred, now)
+            self._fire("ball_seen", now, f"ball {pred.ball_id} crosses the hitting plane in {pred.t_hit - now:.3f} s")
+        elif self.ball is None or pred.ball_id != self.ball.ball_id:
+            self.counters["other_ball"] += 1
+            return self._flush()
+        ball = self.ball
+        ball.prediction, ball.seen_t = pred, now
+        lead = pred.t_hit - now
+        if self.state == "tracking" and not ball.request_id and lead <= self.cfg.plan_lead_s:
+            if lead < self.cfg.min_stroke_s:
+                self._let_go(now, f"too late: {lead * 1000:.0f} ms to the hit")
+            else:
+                self._request(now)
+        elif self.state == "striking":
+            if ball.plans < 2 and not ball.request_id and self.cfg.replan_lead_s > 0 and lead <= self.cfg.replan_lead_s:
+                self._request(now)
+            elif lead > self.cfg.freeze_s:
+                self._correct(pred, now)
+        return self._flush()
+
+    def on_plan(self, reply: PlanReply, now: float) -> list[Message]:
+        """The strategy engine's answer to our request."""
+        self._capture = reply.t_capture
+        ball = self.ball
+        if ball is None or reply.request_id != ball.request_id:
+            return self._flush()  # a late answer to a request we gave up on
+        ball.request_id = 0
+        if not reply.ok:
+            self.counters["refused"] += 1
+            if self.state == "tracking":
+                self._let_go(now, f"no return: {reply.reason}")
+            return self._flush()
+        try:
+            strike = self._plan_strike(now, reply.t_hit, np.array(reply.p_hit), reply)
+        except PlanningRefusal as refusal:
+            if self.state == "tracking":
+                self._let_go(now, f"stroke not feasible: {refusal.reason}: {refusal.detail}")
+            return self._flush()
+        ball.reply = reply
+        self._command(strike, "strike", now)
+        if self.state == "tracking":
+            self.counters["strikes"] += 1
+            self._fire("strike", now, f"cid {reply.cid:.3f}, hit in {reply.t_hit - now:.3f} s")
+        return self._flush()
+
+    def on_arm_state(self, st: ArmState, now: float) -> list[Message]:
+        """The arm as the drives report it."""
+        self.arm_state = st
+        if st.fault and self.state != "fault":
+            self._capture = st.t_capture
+            self.ball = None
+            self._fire("arm_fault", now, f"arm fault: {st.fault}")
+        elif not st.fault and self.state == "fault":
+            self._recover(now)
+            self._fire("arm_ok", now, "the arm is healthy again")
+        elif self.trajectory is None and self.state == "waiting":
+            q = np.asarray(st.q)
+            if np.max(np.abs(q - self.arm.q_wait)) > 1e-3:
+                self._recover(now)  # at start-up: to the waiting posture
+        return self._flush()
+
+    def tick(self, now: float) -> list[Message]:
+        """Timeouts: the ball lost, a plan not answered, the stroke and the recovery over."""
+        ball, c = self.ball, self.cfg
+        if self.state == "tracking" and ball is not None:
+            if ball.request_id and now - ball.requested_t > c.plan_timeout_s:
+                self._let_go(now, f"no plan within {c.plan_timeout_s * 1000:.0f} ms")
+            elif now - ball.seen_t > c.lost_timeout_s:
+                self._let_go(now, f"ball lost: no prediction for {(now - ball.seen_t) * 1000:.0f} ms")
+        elif self.state == "striking" and self.trajectory is not None and now >= self.trajectory.t_hit:
+            self.ball = None
+            self._fire("hit_done", now, "hit time passed: follow-through and recovery")
+        elif self.state == "recovery" and (self.trajectory is None or now >= self.trajectory.t_end):
+            self._fire("rested", now, "back in the waiting posture")
+        return self._flush()
+
+    # -- actions -------------------------------------------------------------------------
+
+    def _let_go(self, now: float, reason: str) -> None:
+        self.counters["let_go"] += 1
+        self.ball = None
+        self._fire("let_go", now, reason)
+
+    def _request(self, now: float) -> None:
+        ball = self.ball
+        ball.request_id, ball.requested_t = self.next_request, now
+        ball.plans += 1
+        self.next_request += 1
+        self._out.append(
+            PlanRequest(request_id=ball.request_id, prediction=ball.prediction, mode=self.mode, t_capture=self._capture)
+        )
+
+    def _start_state(self, now: float) -> tuple[float, np.ndarray, np.ndarray]:
+        """Where a new trajectory starts: command_lead_s ahead, on the commanded path."""
+        t0 = now + self.cfg.command_lead_s
+        if self.trajectory is not None:
+            return t0, self.trajectory.at(t0), self.trajectory.at(t0, 1)
+        q = np.asarray(self.arm_state.q) if self.arm_state is not None else self.arm.q_wait
+        return t0, q, np.zeros(7)
+
+    def _plan_strike(self, now: float, t_hit: float, p_hit: np.ndarray, reply: PlanReply) -> Strike:
+        t0, q0, dq0 = self._start_state(now)
+        normal = np.array(reply.racket_normal)
+        centre = face_centre(p_hit, normal, self.ball_radius_m)
+        return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, np.array(reply.racket_velocity))
+
+    def _correct(self, pred: BallPrediction, now: float) -> None:
+        """Move the stroke's hit to the newest prediction, keeping the planned racket command."""
+        ball, traj = self.ball, self.trajectory
+        if ball.reply is None or traj is None:
+            return
+        centre, normal = self.arm.racket(traj.q_hit)
+        moved = float(np.linalg.norm(face_centre(pred.p_hit, normal, self.ball_radius_m) - centre))
+        if moved < self.cfg.correction_min_m and abs(pred.t_hit - traj.t_hit) < self.cfg.servo_period_s:
+            return
+        try:
+            strike = self._plan_strike(now, pred.t_hit, np.array(pred.p_hit), ball.reply)
+        except PlanningRefusal:
+            return  # keep the stroke in force: it was feasible, the correction is not
+        self.counters["corrections"] += 1
+        self._command(strike, "strike", now)
+
+    def _recover(self, now: float) -> None:
+        t0, q0, dq0 = self._start_state(now)
+        try:
+            strike = plan_recovery(self.arm, t0, q0, dq0)
+        except PlanningRefusal:
+            return  # stays where it is; the next arm state tries again
+        self._command(strike, "recover", now)
+
+    def _command(self, strike: Strike, kind: str, now: float) -> None:
+        self.trajectory = strike
+        times, q = strike.knots(self.cfg.servo_period_s)
+        self._out.append(
+            ArmCommand(
+                kind=kind,
+                t_hit=strike.t_hit if kind == "strike" else 0.0,
+                times=tuple(float(t) for t in times),
+                q=tuple(float(v) for v in q.ravel()),
+                t_capture=self._capture,
+            )
+        )

@@ -1,0 +1,82 @@
+"""The summary of a simulated session, from its recording: returns, landing errors, points, latency."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from app.bus.messages import ArmState, Message, PlanReply, SimEvent
+
+
+@dataclass
+class SessionSummary:
+    incoming: int = 0
+    returned: int = 0  # returns landing on the opponent's half
+    points_won: int = 0
+    points_lost: int = 0
+    rallies: int = 0
+    longest_rally: int = 0
+    landing_errors_m: list[float] = field(default_factory=list)  # true landing point to the planned target
+    landings: list[tuple[float, float, float, float]] = field(default_factory=list)  # x, y, target x, target y
+    latencies_s: list[float] = field(default_factory=list)  # frame capture -> arm setpoint, per command
+    misses: dict[str, int] = field(default_factory=dict)  # why the robot lost points
+
+    def as_dict(self) -> dict:
+        err = np.array(self.landing_errors_m)
+        lat = np.array(self.latencies_s) * 1000.0
+        return {
+            "incoming": self.incoming,
+            "returned": self.returned,
+            "return_rate": self.returned / self.incoming if self.incoming else 0.0,
+            "landing_error_mean": float(err.mean()) if err.size else None,
+            "landing_error_std": float(err.std()) if err.size else None,
+            "points_won": self.points_won,
+            "points_lost": self.points_lost,
+            "rallies": self.rallies,
+            "longest_rally": self.longest_rally,
+            "latency_ms": {
+                "p50": float(np.percentile(lat, 50)) if lat.size else None,
+                "p99": float(np.percentile(lat, 99)) if lat.size else None,
+                "n": int(lat.size),
+            },
+            "misses": dict(self.misses),
+        }
+
+
+def summarise(messages: Iterable[Message]) -> SessionSummary:
+    """Walk a session's messages in order; the target of a return is the last plan made for a hit before it."""
+    out = SessionSummary()
+    plans: list[PlanReply] = []
+    commands: set[int] = set()
+    last_robot_hit = -1.0
+    for msg in messages:
+        if isinstance(msg, PlanReply) and msg.ok:
+            plans = [*plans[-7:], msg]
+        elif isinstance(msg, ArmState) and msg.command_seq and msg.command_seq not in commands:
+            commands.add(msg.command_seq)
+            if msg.command_t_capture > 0:
+                out.latencies_s.append(msg.command_applied_t - msg.command_t_capture)
+        elif isinstance(msg, SimEvent):
+            kind = msg.kind
+            if kind == "incoming":
+                out.incoming += 1
+            elif kind == "robot_hit":
+                last_robot_hit = msg.t
+            elif kind == "landed" and msg.on_opponent_half:
+                out.returned += 1
+                before = [p for p in plans if p.t_hit <= last_robot_hit + 0.05]
+                if before:
+                    target = before[-1].p_target
+                    out.landing_errors_m.append(float(np.hypot(msg.p[0] - target[0], msg.p[1] - target[1])))
+                    out.landings.append((msg.p[0], msg.p[1], target[0], target[1]))
+            elif kind == "opponent_miss":
+                out.points_won += 1
+            elif kind == "robot_miss":
+                out.points_lost += 1
+                out.misses[msg.detail] = out.misses.get(msg.detail, 0) + 1
+            elif kind == "rally_end":
+                out.rallies += 1
+                out.longest_rally = max(out.longest_rally, msg.returns)
+    return out

@@ -1,0 +1,291 @@
+"""The built-in physics stub: the true ball, the table, the opponent, and the racket's contact.
+
+It replaces the cameras' world and the arm's world. Pure: `step(now)` advances the true ball
+to `now` and returns the messages (sim.truth for the renderer at every camera trigger,
+sim.event for what happened); `on_arm_state` gives it the arm as the drives report it, from
+which the racket's pose and velocity come by forward kinematics (pinocchio).
+
+- Ball flight and table bounces: the true physics (nominal with the world's departures,
+  app/sim/world.py), RK4 with exact event times (app/physics/trajectory.py).
+- Racket contact: the face plane through the racket centre with normal n moves with the
+  racket velocity J(q) dq; the ball touches it when n.(p - c) falls to the ball radius with
+  the in-plane offset inside the racket's radius; the impact is the rigid-body model
+  (Nakashima 2010, app/physics/racket.py) with the true rubber.
+- The opponent: it plays balls drawn from the real ball states (DeepMind data set); a return
+  landing on its half comes back with a probability that falls linearly with the return's
+  competitiveness index Cid, after opponent_delay_s. A drill partner (reachable_only) plays
+  only balls the robot's arm can reach, found once at start-up by `reachable_pool`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.arm.kinematics import ArmModel
+from app.arm.strike import face_centre, plan_strike
+from app.bus.messages import ArmState, Message, SimEvent, SimTruth
+from app.errors import PlanningRefusal
+from app.frames import Transform
+from app.physics.model import BallState, PhysicsParams
+from app.physics.prediction import plane_crossing
+from app.physics.racket import RacketCommand, hit
+from app.physics.trajectory import Stop, fly
+from app.schema import param
+from app.strategy.region import CID_MIN, LandingRegion
+
+MAX_BOUNCES = 8  # a step's flight never ends on a bounce count: the referee decides
+DEAD_BALL_S = 0.3  # a ball out of play is still seen this long before the rally ends [s]
+
+
+@dataclass(frozen=True)
+class OpponentConfig:
+    """The simulated opponent."""
+
+    return_probability_easy: float = param(ge=0.0, le=1.0)  # of a return at Cid = 1/e (the comfortable point)
+    return_probability_hard: float = param(ge=0.0, le=1.0)  # of a return at Cid = 1 (the region's edge)
+    delay_s: float = param(ge=0.0, le=2.0)  # from the return's bounce on its half to its hit [s]
+    reachable_only: bool  # play only balls the robot's arm can reach (a drill partner)
+    reachable_pool: int = param(ge=1, le=10_000)  # such balls found at start-up
+
+
+@dataclass(frozen=True)
+class RallyConfig:
+    """Rallies of the physics stub."""
+
+    frame_rate_hz: float = param(gt=0.0, le=2000.0)  # camera trigger rate: one sim.truth per frame
+    rallies: int = param(ge=0)  # rallies to play (0: forever)
+    max_rally: int = param(ge=1)  # a rally ends after this many returns of the robot
+    serve_pause_s: float = param(ge=0.0, le=60.0)  # between rallies [s]
+    racket_radius_m: float = param(gt=0.0, le=0.2)  # the blade's radius
+    miss_y_m: float = param(le=-1.37)  # an incoming ball past this y is missed [m]
+
+
+def return_probability(cid: float, cfg: OpponentConfig) -> float:
+    """The opponent's chance to return a ball landing at index cid (linear in Cid)."""
+    s = (min(max(cid, CID_MIN), 1.0) - CID_MIN) / (1.0 - CID_MIN)
+    return cfg.return_probability_easy + s * (cfg.return_probability_hard - cfg.return_probability_easy)
+
+
+@dataclass
+class Racket:
+    """The racket as last reported: centre c [m], normal n, velocity [m/s], at time t [s]."""
+
+    t: float
+    centre: np.ndarray
+    normal: np.ndarray
+    velocity: np.ndarray
+
+    def at(self, t: float) -> np.ndarray:
+        return self.centre + self.velocity * (t - self.t)
+
+
+class PhysicsStub:
+    """The true world of a session of rallies."""
+
+    def __init__(
+        self,
+        cfg: RallyConfig,
+        opponent: OpponentConfig,
+        physics: PhysicsParams,
+        arm: ArmModel,
+        region: LandingRegion,
+        landing_frame: Transform,
+        serves: list[BallState],
+        rng: np.random.Generator,
+    ) -> None:
+        self.cfg, self.opponent, self.physics, self.arm = cfg, opponent, physics, arm
+        self.region, self.landing_frame = region, landing_frame
+        self.serves, self.rng = serves, rng
+        self.ball: BallState | None = None
+        self.ball_id = 0
+        self.phase = "pause"  # "incoming", "returned", "opponent", "dead", "pause", "done"
+        self.phase_until = 0.0  # the time the pause, the opponent's delay or the dead ball ends [s]
+        self.rally = 0
+        self.returns = 0
+        self.racket: Racket | None = None
+        self.t = 0.0
+        self.started = False
+        self.incoming_bounces = 0  # of the incoming ball on the robot's half
+        self.counters = {"frames": 0, "hits": 0, "incoming": 0, "returned": 0, "won": 0, "lost": 0}
+
+    def on_arm_state(self, st: ArmState) -> None:
+        q, dq = np.asarray(st.q, float), np.asarray(st.dq, float)
+        centre, normal = self.arm.racket(q)
+        self.racket = Racket(st.t, centre, normal, self.arm.jacobian(q)[:3] @ dq)
+
+    def step(self, now: float) -> list[Message]:
+        """Advance to `now` [s]: one camera frame of the truth, and the events on the way."""
+        out: list[Message] = []
+        if not self.started:
+            self.started, self.t, self.phase_until = True, now, now + self.cfg.serve_pause_s
+        if self.phase in ("pause", "opponent", "dead") and now >= self.phase_until:
+            self._phase_over(now, out)
+        if self.ball is not None and self.phase != "pause" and now > self.ball.t:
+            self._fly(now, out)
+        self.t = now
+        self.counters["frames"] += 1
+        ball = self.ball
+        if ball is None:  # an empty scene: the cameras still take their frames
+            out.append(SimTruth(t=now, ball_id=0, p=(0.0, 0.0, -10.0), v=(0.0, 0.0, 0.0), w=(0.0, 0.0, 0.0)))
+        else:
+            out.append(SimTruth(t=now, ball_id=self.ball_id, p=_vec(ball.p), v=_vec(ball.v), w=_vec(ball.w)))
+        return out
+
+    # -- rally logic -------------------------------------------------------------------
+
+    def _event(self, now: float, kind: str, p=(0.0, 0.0, 0.0), detail: str = "", on_half: bool = False) -> SimEvent:
+        return SimEvent(
+            t=now,
+            kind=kind,
+            rally=self.rally,
+            returns=self.returns,
+            ball_id=self.ball_id,
+            p=_vec(p),
+            on_opponent_half=on_half,
+            detail=detail,
+        )
+
+    def _phase_over(self, now: float, out: list[Message]) -> None:
+        if self.phase == "dead":  # the point is over
+            self._end_rally(now, out)
+        elif self.phase == "pause":
+            if self.cfg.rallies and self.rally >= self.cfg.rallies:
+                self.phase = "done"
+                out.append(self._event(now, "done", detail=f"{self.rally} rallies played"))
+                return
+            self.rally, self.returns = self.rally + 1, 0
+            self._serve(now, out, "serve")
+        elif self.phase == "opponent":
+            self._serve(now, out, "opponent_return")
+
+    def _serve(self, now: float, out: list[Message], kind: str) -> None:
+        """The opponent hits a ball drawn from the real ball states towards the robot."""
+        s = self.serves[int(self.rng.integers(len(self.serves)))]
+        self.ball = BallState(now, s.p.copy(), s.v.copy(), s.w.copy())
+        self.ball_id += 1
+        self.phase, self.incoming_bounces = "incoming", 0
+        self.counters["incoming"] += 1
+        out.append(self._event(now, kind, s.p))
+        out.append(self._event(now, "incoming", s.p))
+
+    def _finish(self, now: float, out: list[Message], kind: str, p, detail: str, won: bool | None) -> None:
+        """The ball's part in the rally is over (won/lost a point, or None: the rally's length is reached).
+        The ball flies on, seen by the cameras, for dead_ball_s before the rally ends."""
+        if won is not None:
+            self.counters["won" if won else "lost"] += 1
+        out.append(self._event(now, kind, p, detail))
+        self.phase, self.phase_until = "dead", now + DEAD_BALL_S
+
+    def _end_rally(self, now: float, out: list[Message]) -> None:
+        out.append(self._event(now, "rally_end", detail=f"{self.returns} returns"))
+        self.ball = None
+        self.phase, self.phase_until = "pause", now + self.cfg.serve_pause_s
+
+    def _fly(self, now: float, out: list[Message]) -> None:
+        ball, phase = self.ball, self.phase
+        flight = fly(ball, self.physics, Stop(bounces_allowed=MAX_BOUNCES, until_t=now))
+        if phase == "incoming":
+            contact = self._contact(ball, flight.state)
+            if contact is not None:
+                self._hit(contact, now, out)
+                return
+        self.ball = flight.state if flight.end == "time" else None  # into the net or onto the floor: gone
+        if phase == "returned" and flight.bounces:
+            self._landed(flight.bounces[0], now, out)
+        elif phase == "incoming":
+            self.incoming_bounces += sum(b.p[1] < 0.0 for b in flight.bounces)
+            end = flight.end
+            if end == "net" or (end == "off_table" and not self.incoming_bounces):
+                self._finish(now, out, "opponent_miss", flight.state.p, f"the opponent's ball: {end}", won=True)
+            elif end != "time" or self.incoming_bounces > 1:
+                self._finish(now, out, "robot_miss", flight.state.p, "the ball went past the robot", won=False)
+            elif flight.state.p[1] < self.cfg.miss_y_m:
+                self._finish(now, out, "robot_miss", flight.state.p, "the ball passed the robot", won=False)
+        elif phase == "returned" and flight.end != "time":
+            self._finish(now, out, "robot_miss", flight.state.p, f"the return: {flight.end}", won=False)
+
+    def _landed(self, bounce: BallState, now: float, out: list[Message]) -> None:
+        """The return's first table contact: the landing point, then the opponent's answer."""
+        on_half = bool(bounce.p[1] > 0.0)
+        out.append(self._event(bounce.t, "landed", bounce.p, on_half=on_half))
+        if not on_half:
+            self._finish(now, out, "robot_miss", bounce.p, "the return bounced on the robot's half", won=False)
+            return
+        self.returns += 1
+        self.counters["returned"] += 1
+        if self.returns >= self.cfg.max_rally:
+            self._finish(now, out, "max_rally", bounce.p, f"{self.returns} returns", won=None)
+            return
+        yz = self.landing_frame.from_world(bounce.p)[1:]
+        cid = float(np.clip(self.region.cid(yz[None])[0], CID_MIN, 1.0))
+        if self.rng.random() < return_probability(cid, self.opponent):
+            self.phase, self.phase_until = "opponent", bounce.t + self.opponent.delay_s
+        else:
+            self._finish(now, out, "opponent_miss", bounce.p, f"Cid {cid:.3f}", won=True)
+
+    def _contact(self, b0: BallState, b1: BallState) -> BallState | None:
+        """The ball when it touches the racket face between b0 and b1 (None if it does not)."""
+        rk, r = self.racket, self.physics.ball.radius_m
+        if rk is None:
+            return None
+        n = rk.normal
+        d0 = float(n @ (b0.p - rk.at(b0.t))) - r
+        d1 = float(n @ (b1.p - rk.at(b1.t))) - r
+        if not (d0 >= 0.0 > d1):
+            return None
+        tc = b0.t + (b1.t - b0.t) * d0 / (d0 - d1)
+        at = fly(b0, self.physics, Stop(bounces_allowed=MAX_BOUNCES, until_t=tc)).state
+        offset = at.p - rk.at(tc)
+        if np.linalg.norm(offset - n * (n @ offset)) > self.cfg.racket_radius_m:
+            return None
+        return at
+
+    def _hit(self, contact: BallState, now: float, out: list[Message]) -> None:
+        rk = self.racket
+        v_out, w_out = hit(
+            contact.v, contact.w, RacketCommand(rk.normal, rk.velocity), self.physics.racket, self.physics.ball
+        )
+        self.counters["hits"] += 1
+        out.append(self._event(contact.t, "robot_hit", contact.p, detail=f"|v_out| {np.linalg.norm(v_out):.2f} m/s"))
+        self.phase = "returned"
+        self.ball = BallState(contact.t, contact.p, v_out, w_out)
+        if now > contact.t:
+            self._fly(now, out)
+
+
+def _vec(a) -> tuple[float, float, float]:
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+def reachable_serves(
+    states: list[BallState],
+    physics: PhysicsParams,
+    plane_y: float,
+    bounces_allowed: int,
+    plan_return,
+    arm: ArmModel,
+    lead_s: float,
+    pool: int,
+) -> list[BallState]:
+    """The first `pool` of `states` (in their order) whose crossing of the hitting plane the arm
+    can strike: a return is planned (`plan_return(p_rein)` gives a RacketCommand or None) and
+    a stroke from the waiting posture lead_s before the hit is within the arm's limits."""
+    found: list[BallState] = []
+    for state in states:
+        crossing = plane_crossing(state, physics, plane_y, bounces_allowed)
+        racket = plan_return(crossing) if crossing is not None else None
+        if racket is None:
+            continue
+        try:
+            centre = face_centre(crossing.p, racket.normal, physics.ball.radius_m)
+            plan_strike(
+                arm, crossing.t - lead_s, arm.q_wait, np.zeros(7), crossing.t, centre, racket.normal, racket.velocity
+            )
+        except PlanningRefusal:
+            continue
+        found.append(state)
+        if len(found) >= pool:
+            break
+    return found

@@ -1,0 +1,110 @@
+"""`ttbot service arm`: the servo link at the SYNC rate, following the fsm's trajectories.
+
+Each cycle it samples the trajectory in force one period ahead, sends it through the safety
+limiter to the drives followed by the SYNC that applies it (the cycle owns the SYNC, so each
+drive takes exactly one setpoint per SYNC however the host's timer jitters), watches them, and
+publishes arm.state with the measured joints. A new arm.command takes over at its first knot
+time (it starts on the old one's path). Commands whose knots are already over are stale and
+dropped (counted). With `can.simulated` the CiA 402 drives run on the virtual bus in-process.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from app.arm.kinematics import ArmModel
+from app.arm.servo_link import ServoLink
+from app.bus.messages import ArmCommand, ArmState, Message
+from app.config import Config
+from app.config.loader import config_dir
+from services.runtime import Node
+
+log = logging.getLogger("ttbot.arm")
+
+
+class Trajectory:
+    """An arm.command's knots, linearly interpolated (the knots are one servo period apart)."""
+
+    def __init__(self, cmd: ArmCommand, applied_t: float) -> None:
+        self.cmd = cmd
+        self.times = np.asarray(cmd.times, float)
+        self.q = np.asarray(cmd.q, float).reshape(-1, 7)
+        self.applied_t = applied_t
+
+    def at(self, t: float) -> np.ndarray:
+        k = int(np.clip(np.searchsorted(self.times, t) - 1, 0, len(self.times) - 1))
+        if k + 1 >= len(self.times):
+            return self.q[-1].copy()
+        s = min(max((t - self.times[k]) / (self.times[k + 1] - self.times[k]), 0.0), 1.0)
+        return self.q[k] + s * (self.q[k + 1] - self.q[k])
+
+
+class ArmNode(Node):
+    name = "arm"
+
+    def __init__(self, cfg: Config) -> None:
+        self.arm = ArmModel(cfg.arm, cfg.frames.shoulder, config_dir())
+        self.link = ServoLink(cfg.can, self.arm, config_dir())
+        self.tick_period_s = 1.0 / cfg.can.servo_rate_hz
+        self.current: Trajectory | None = None
+        self.next: Trajectory | None = None
+        self.hold = self.arm.q_wait  # the setpoint while no trajectory is in force
+        self.count = {"cycles": 0, "commands": 0, "stale_commands": 0, "faults": 0}
+
+    def inputs(self) -> dict[str, tuple[str, ...]]:
+        return {"fsm": ("arm.command",)}
+
+    def start(self, now: float) -> list[Message]:
+        self.link.open()
+        q = self.link.bring_up()
+        self.link.take_sync()
+        self.hold = q
+        log.info("drives enabled", extra={"fields": {"q": [round(float(v), 4) for v in q]}})
+        return []
+
+    def on_message(self, msg: Message, now: float) -> list[Message]:
+        if not isinstance(msg, ArmCommand):
+            return []
+        if msg.times[-1] < now:
+            self.count["stale_commands"] += 1
+            return []
+        self.count["commands"] += 1
+        self.next = Trajectory(msg, time.time())
+        return []
+
+    def on_tick(self, now: float) -> list[Message]:
+        self.count["cycles"] += 1
+        t_set = now + self.tick_period_s
+        if self.next is not None and (self.current is None or t_set >= self.next.times[0]):
+            self.current, self.next = self.next, None
+        fault = self.link.check(now)
+        if fault:
+            if self.count["faults"] == 0:
+                log.error(f"arm stopped: {fault}")
+            self.count["faults"] = 1
+        else:
+            self.link.cycle(self.current.at(t_set) if self.current is not None else self.hold)
+        cur = self.current
+        return [
+            ArmState(
+                t=self.link.sampled_at(),
+                q=tuple(float(v) for v in self.link.positions()),
+                dq=tuple(float(v) for v in self.link.velocities()),
+                drive_states=tuple(self.link.states()),
+                fault=fault,
+                command_seq=cur.cmd.seq if cur else 0,
+                command_t_capture=cur.cmd.t_capture if cur else 0.0,
+                command_applied_t=cur.applied_t if cur else 0.0,
+                t_capture=cur.cmd.t_capture if cur else 0.0,
+            )
+        ]
+
+    def counters(self) -> dict[str, int]:
+        return dict(self.count)
+
+    def close(self) -> None:
+        self.link.quick_stop("service stopping")
+        self.link.close()

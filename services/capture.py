@@ -1,0 +1,130 @@
+"""`ttbot service capture`: frames of every configured camera -> detection -> triangulation -> ball.observation.
+
+In simulation (camera source "sim") each sim.truth is a camera trigger: every camera renders
+the true ball (app/perception/render.py) and the real detector runs on the frame. Live
+cameras are read by a timer at their frame rate. A frame's capture time (`t_capture`) is
+when the frame is handed over, the start of the latency measured to the arm's setpoint.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from app.bus.messages import BallObservation, Message, SimTruth
+from app.config import Config
+from app.config.loader import config_dir
+from app.errors import DeviceError
+from app.perception.camera import Camera
+from app.perception.detect import BallDetector
+from app.perception.render import Renderer
+from app.perception.sources import FrameSource, SyntheticSource, open_source
+from app.perception.triangulate import pair_by_time, triangulate
+from services.runtime import Node
+
+
+class PixelTrack:
+    """Where the ball will be in one camera's next frame: constant pixel velocity from the last two."""
+
+    def __init__(self) -> None:
+        self.last: np.ndarray | None = None
+        self.velocity = np.zeros(2)
+
+    def predicted(self) -> np.ndarray | None:
+        return None if self.last is None else self.last + self.velocity
+
+    def seen(self, px: np.ndarray | None) -> None:
+        if px is None:
+            self.last, self.velocity = None, np.zeros(2)
+            return
+        self.velocity = px - self.last if self.last is not None else np.zeros(2)
+        self.last = px
+
+
+class CaptureNode(Node):
+    name = "capture"
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        names = list(cfg.capture.cameras)
+        self.cameras = {n: Camera.of(n, cfg.cameras[n], config_dir()) for n in names}
+        self.simulated = all(cfg.cameras[n].source == "sim" for n in names)
+        self.sources: dict[str, FrameSource] = {}
+        for n in names:
+            cam_cfg = cfg.cameras[n]
+            renderer = (
+                Renderer(self.cameras[n], cfg.perception.render, cfg.physics.ball.radius_m, cam_cfg.exposure_s)
+                if cam_cfg.source == "sim"
+                else None
+            )
+            self.sources[n] = open_source(n, cam_cfg, renderer, config_dir())
+        if not self.simulated and any(isinstance(s, SyntheticSource) for s in self.sources.values()):
+            raise DeviceError("capture: rendered ('sim') and live cameras cannot be mixed in one capture process")
+        self.tick_period_s = None if self.simulated else 1.0 / max(cfg.cameras[n].fps for n in names)
+        self.detector = BallDetector(cfg.perception.detector)
+        self.pixels = {n: PixelTrack() for n in names}
+        self.count = {"frames": 0, "detections": 0, "observations": 0, "rejected": 0, "missing_frames": 0}
+
+    def inputs(self) -> dict[str, tuple[str, ...]]:
+        return {"sim": ("sim.truth",)} if self.simulated else {}
+
+    def on_message(self, msg: Message, now: float) -> list[Message]:
+        if not isinstance(msg, SimTruth):
+            return []
+        frames = {}
+        for name, source in self.sources.items():
+            source.show(msg.t, np.array(msg.p), np.array(msg.v))
+            frames[name] = source.read()
+        return self._observe(msg.t, frames, time.time())
+
+    def on_tick(self, now: float) -> list[Message]:
+        frames = {}
+        for name, source in self.sources.items():
+            got = source.read()
+            if got is None:
+                self.count["missing_frames"] += 1
+                continue
+            frames[name] = got
+        stamps = {n: [t] for n, (t, _) in frames.items()}
+        groups = pair_by_time(stamps, self.cfg.perception.pair_tolerance_s)
+        if not groups:
+            return []
+        group = groups[0]
+        t = float(np.mean([frames[n][0] for n in group]))
+        return self._observe(t, {n: frames[n] for n in group}, time.time())
+
+    def _observe(self, t: float, frames: dict, t_capture: float) -> list[Message]:
+        seen, pixels = [], []
+        for name, (_, frame) in frames.items():
+            self.count["frames"] += 1
+            det = self.detector.detect(frame, self.pixels[name].predicted())
+            self.pixels[name].seen(None if det is None else det.px)
+            if det is not None:
+                self.count["detections"] += 1
+                seen.append(name)
+                pixels.append(det.px)
+        if len(seen) < self.cfg.capture.min_cameras:
+            return []
+        point = triangulate([self.cameras[n] for n in seen], pixels, self.cfg.perception.max_residual_px)
+        if point is None:
+            self.count["rejected"] += 1
+            return []
+        self.count["observations"] += 1
+        p = point.p
+        return [
+            BallObservation(
+                t=t,
+                p=(float(p[0]), float(p[1]), float(p[2])),
+                cameras=point.cameras,
+                residual_px=float(point.residual_px),
+                t_capture=t_capture,
+            )
+        ]
+
+    def counters(self) -> dict[str, int]:
+        return dict(self.count)
+
+    def close(self) -> None:
+        for source in self.sources.values():
+            source.close()

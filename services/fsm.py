@@ -1,0 +1,59 @@
+"""`ttbot service fsm`: the state machine between the tracker, the strategy engine and the arm."""
+
+from __future__ import annotations
+
+import logging
+
+from app.arm.kinematics import ArmModel
+from app.bus.messages import ArmState, BallPrediction, FsmState, Message, PlanReply
+from app.config import Config
+from app.config.loader import config_dir
+from app.fsm.machine import RobotFsm
+from services.runtime import Node
+
+log = logging.getLogger("ttbot.fsm")
+
+
+class FsmNode(Node):
+    name = "fsm"
+    plan_client = True
+
+    def __init__(self, cfg: Config) -> None:
+        arm = ArmModel(cfg.arm, cfg.frames.shoulder, config_dir())
+        self.fsm = RobotFsm(cfg.fsm, arm, cfg.mode.name, cfg.physics.ball.radius_m)
+        self.tick_period_s = cfg.fsm.servo_period_s
+
+    latest_only = frozenset({"ball.prediction", "arm.state"})
+
+    def inputs(self) -> dict[str, tuple[str, ...]]:
+        return {"tracker": ("ball.prediction",), "arm": ("arm.state",)}
+
+    def on_message(self, msg: Message, now: float) -> list[Message]:
+        if isinstance(msg, BallPrediction):
+            out = self.fsm.on_prediction(msg, now)
+        elif isinstance(msg, PlanReply):
+            out = self.fsm.on_plan(msg, now)
+        elif isinstance(msg, ArmState):
+            out = self.fsm.on_arm_state(msg, now)
+        else:
+            return []
+        return self._logged(out)
+
+    def on_tick(self, now: float) -> list[Message]:
+        return self._logged(self.fsm.tick(now))
+
+    def _logged(self, out: list[Message]) -> list[Message]:
+        for msg in out:
+            if isinstance(msg, FsmState):
+                log.info(
+                    f"{msg.previous} -> {msg.state}: {msg.reason}",
+                    extra={"fields": {"state": msg.state, "previous": msg.previous, "reason": msg.reason}},
+                )
+        return out
+
+    def reload(self, cfg: Config) -> None:
+        self.fsm.mode = cfg.mode.name
+        self.fsm.cfg = cfg.fsm
+
+    def counters(self) -> dict[str, int]:
+        return dict(self.fsm.counters)

@@ -1,0 +1,50 @@
+"""`ttbot service recorder`: every topic of the configured services into one MCAP file per run."""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+from app.bus.messages import TOPICS, Message
+from app.config import Config
+from app.record.session import SessionWriter
+from services.runtime import Node
+
+log = logging.getLogger("ttbot.recorder")
+
+
+def session_path(cfg: Config, now: float) -> Path:
+    """recorder.file if set, else a timestamped file in the sessions folder."""
+    if cfg.recorder.file:
+        return Path(cfg.recorder.file)
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
+    return Path(cfg.paths.data_dir) / cfg.recorder.folder / f"session-{stamp}.mcap"
+
+
+class RecorderNode(Node):
+    name = "recorder"
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        self.writer: SessionWriter | None = None
+
+    def inputs(self) -> dict[str, tuple[str, ...]]:
+        return {service: tuple(TOPICS) for service in self.cfg.recorder.services}
+
+    def start(self, now: float) -> list[Message]:
+        self.writer = SessionWriter(session_path(self.cfg, now), self.cfg.recorder.chunk_size_bytes)
+        log.info("recording", extra={"fields": {"file": str(self.writer.path)}})
+        return []
+
+    def on_message(self, msg: Message, now: float) -> list[Message]:
+        if self.writer is not None:
+            self.writer.write(msg, msg.t_capture or now)
+        return []
+
+    def counters(self) -> dict[str, int]:
+        return {"written": self.writer.written if self.writer else 0}
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()

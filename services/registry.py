@@ -1,0 +1,26 @@
+"""The services by name, imported lazily (python-can's backend table): `ttbot service NAME`."""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+
+from app.config import Config
+from services.runtime import Node
+
+SERVICES: dict[str, tuple[str, str]] = {
+    "sim": ("services.sim", "SimNode"),
+    "arm": ("services.arm", "ArmNode"),
+    "capture": ("services.capture", "CaptureNode"),
+    "tracker": ("services.tracker", "TrackerNode"),
+    "strategy": ("services.strategy", "StrategyNode"),
+    "fsm": ("services.fsm", "FsmNode"),
+    "recorder": ("services.recorder", "RecorderNode"),
+}
+ROBOT = ("arm", "capture", "tracker", "strategy", "fsm", "recorder")  # what runs on the robot
+SIMULATION = ("sim", *ROBOT)  # with the physics stub
+
+
+def factory(name: str) -> Callable[[Config], Node]:
+    module, cls = SERVICES[name]
+    return getattr(importlib.import_module(module), cls)

@@ -1,0 +1,24 @@
+"""`ttbot service tracker`: ball.observation -> ball.track, ball.prediction (P_rein), ball.landing."""
+
+from __future__ import annotations
+
+from app.bus.messages import BallObservation, Message
+from app.config import Config
+from app.tracking.watch import BallWatch
+from services.runtime import Node
+
+
+class TrackerNode(Node):
+    name = "tracker"
+
+    def __init__(self, cfg: Config) -> None:
+        self.watch = BallWatch(cfg.physics, cfg.tracker, cfg.hitting)
+
+    def inputs(self) -> dict[str, tuple[str, ...]]:
+        return {"capture": ("ball.observation",)}
+
+    def on_message(self, msg: Message, now: float) -> list[Message]:
+        return self.watch.observe(msg) if isinstance(msg, BallObservation) else []
+
+    def counters(self) -> dict[str, int]:
+        return dict(self.watch.counters)
