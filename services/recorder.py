@@ -23,7 +23,11 @@ def session_path(cfg: Config, now: float) -> Path:
 
 
 class RecorderNode(Node):
+    """Stores each message's bytes as they came (no decoding: cheap at the bus's full rate); the
+    log time is the receipt time. Readers validate every message as a subscriber does."""
+
     name = "recorder"
+    raw = True
 
     def __init__(self, cfg: Config) -> None:
         self.cfg = cfg
@@ -38,9 +42,11 @@ class RecorderNode(Node):
         return []
 
     def on_message(self, msg: Message, now: float) -> list[Message]:
-        if self.writer is not None:
-            self.writer.write(msg, msg.t_capture or now)
         return []
+
+    def on_raw(self, topic: str, body: bytes, now: float) -> None:
+        if self.writer is not None:
+            self.writer.write_body(topic, body, now)
 
     def counters(self) -> dict[str, int]:
         return {"written": self.writer.written if self.writer else 0}

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import zmq
 
-from app.bus.messages import Heartbeat, Message, PlanReply, PlanRequest
+from app.bus.messages import TOPICS, Heartbeat, Message, PlanReply, PlanRequest
 from app.bus.wire import Decoder, encode
 from app.config import Config, load_config
 from app.errors import TtbotError
@@ -40,6 +40,7 @@ class Node(ABC):
     plan_client: bool = False  # sends plan requests (a DEALER to the strategy engine)
     plan_server: bool = False  # answers plan requests (the ROUTER)
     latest_only: frozenset[str] = frozenset()  # topics where only the newest waiting message matters
+    raw: bool = False  # inputs go undecoded to on_raw (topic, body): the recorder stores bytes as they came
 
     @abstractmethod
     def inputs(self) -> dict[str, tuple[str, ...]]:
@@ -55,6 +56,9 @@ class Node(ABC):
 
     def on_tick(self, now: float) -> list[Message]:
         return []
+
+    def on_raw(self, topic: str, body: bytes, now: float) -> None:  # noqa: B027 - only raw nodes have one
+        """A raw input (only for raw nodes); topic is one of the known topics."""
 
     def counters(self) -> dict[str, int]:
         return {}
@@ -223,6 +227,19 @@ class Service:
             if isinstance(msg, PlanReply):
                 self._handle("plan reply", lambda m=msg: self.node.on_message(m, time.time()))
 
+    def _on_raw(self, sub: Subscriber) -> None:
+        while True:
+            try:
+                frames = sub.socket.recv_multipart(flags=zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            topic = frames[0].decode("utf-8", "replace") if len(frames) == 2 else ""
+            if topic not in TOPICS:
+                sub.decoder.dropped["unknown_topic" if len(frames) == 2 else "framing"] += 1
+                continue
+            sub.decoder.decoded += 1
+            self.node.on_raw(topic, frames[1], time.time())
+
     def _on_sub(self, sub: Subscriber) -> None:
         msgs = sub.receive()
         fresh = self.node.latest_only
@@ -265,7 +282,8 @@ class Service:
 
     def run(self) -> None:
         for sub in self.subs:
-            self.loop.on_readable(sub.socket, lambda s=sub: self._on_sub(s))
+            handler = self._on_raw if self.node.raw else self._on_sub
+            self.loop.on_readable(sub.socket, lambda s=sub, h=handler: h(s))
         if self.node.tick_period_s:
             self.loop.every(
                 self.node.tick_period_s, lambda: self._handle("tick", lambda: self.node.on_tick(time.time()))

@@ -47,7 +47,7 @@ def opponent_balls(cfg: Config, arm: ArmModel, rng: np.random.Generator) -> list
         cfg.hitting.bounces_allowed,
         plan_return,
         arm,
-        cfg.fsm.plan_lead_s,
+        cfg.fsm.min_stroke_s,  # stricter than the fsm's plan lead: a margin for the tracker's error
         cfg.sim.opponent.reachable_pool,
     )
     return pool

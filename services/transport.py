@@ -158,8 +158,12 @@ class Loop:
         """Poll until stopped; handlers run when their socket is readable, timers when due."""
         while not self.stopping:
             now = time.monotonic()
-            due = min((t[0] for t in self._timers), default=now + 1.0)
-            ready = dict(self.poller.poll(max(0.0, due - now) * 1000.0))
+            wait_ms = (min((t[0] for t in self._timers), default=now + 1.0) - now) * 1000.0
+            if 0.0 < wait_ms < 1.0:
+                # zmq polls in whole milliseconds: the last fraction is slept, not spun with poll(0)
+                time.sleep(wait_ms / 1000.0)
+                wait_ms = 0.0
+            ready = dict(self.poller.poll(int(max(0.0, wait_ms))))
             if self._wake_r in ready:
                 with contextlib.suppress(BlockingIOError):
                     self._wake_r.recv(4096)

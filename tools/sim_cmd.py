@@ -25,7 +25,7 @@ from app.record.session import SessionReader
 from app.record.summary import SessionSummary, summarise
 from app.strategy.designation import to_world
 from app.strategy.region import LandingRegion
-from services.registry import ROBOT
+from services.registry import NICE, ROBOT
 from services.transport import Subscriber, endpoint
 from tools.supervisor import Supervisor
 
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
     from tools.cli import overlays
 
     cfg = load_config(overlays(args), [*args.set, *extra])
-    sup = Supervisor([*ROBOT, "sim"], _config_argv(args, extra), log_dir=out_dir / f"sim-{stamp}-logs")
+    sup = Supervisor([*ROBOT, "sim"], _config_argv(args, extra), log_dir=out_dir / f"sim-{stamp}-logs", nice=NICE)
     ctx = zmq.Context()
     sub = Subscriber(
         ctx, [endpoint(e, cfg.bus) for e in cfg.bus.endpoints.values()], ["sys.heartbeat", "sim.event"], 1000

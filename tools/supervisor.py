@@ -7,6 +7,7 @@ stop every child with SIGTERM, then SIGKILL after stop_timeout_s.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
@@ -30,8 +31,16 @@ class Child:
 
 
 class Supervisor:
-    def __init__(self, names: list[str], config_args: list[str], log_dir: Path | None, restart_s: float = 1.0) -> None:
+    def __init__(
+        self,
+        names: list[str],
+        config_args: list[str],
+        log_dir: Path | None,
+        restart_s: float = 1.0,
+        nice: dict[str, int] | None = None,
+    ) -> None:
         self.restart_s = restart_s
+        self.nice = nice or {}
         self.children: dict[str, Child] = {}
         for name in names:
             argv = [sys.executable, "-m", "tools.cli", "service", name, *config_args]
@@ -47,7 +56,13 @@ class Supervisor:
 
     def _spawn(self, child: Child) -> None:
         out = child.log if child.log is not None else None
-        child.proc = subprocess.Popen(child.argv, stdout=out, stderr=subprocess.STDOUT if out else None)
+        nice = self.nice.get(child.name, 0)
+        child.proc = subprocess.Popen(
+            child.argv,
+            stdout=out,
+            stderr=subprocess.STDOUT if out else None,
+            preexec_fn=(lambda: os.nice(nice)) if nice else None,
+        )
         child.started = time.monotonic()
 
     def poll(self) -> list[str]:

@@ -202,9 +202,11 @@ class ServoLink:
         q = self.limiter.limit(q_cmd)
         counts = np.round(q * self.scale).astype(int)
         for node, target in zip(self.nodes, counts, strict=True):
-            node.rpdo[1]["Controlword"].raw = ENABLE_OPERATION
-            node.rpdo[1]["Target position"].raw = int(target)
-            node.rpdo[1].transmit()
+            rpdo = node.rpdo[1]
+            if rpdo["Controlword"].raw != ENABLE_OPERATION:  # set once: the mapped value is sent with each RPDO
+                rpdo["Controlword"].raw = ENABLE_OPERATION
+            rpdo["Target position"].raw = int(target)
+            rpdo.transmit()
         return q
 
     def take_sync(self) -> None:

@@ -16,7 +16,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from mcap.exceptions import McapError
-from mcap.records import Channel, Schema
+from mcap.records import Channel, DataEnd
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
@@ -51,13 +51,17 @@ class SessionWriter:
         self.written = 0
 
     def write(self, msg: Message, log_time_s: float) -> None:
-        channel = self._channels.get(msg.topic)
+        self.write_body(msg.topic, encode(msg)[1], log_time_s, msg.seq)
+
+    def write_body(self, topic: str, body: bytes, log_time_s: float, seq: int = 0) -> None:
+        """A message as it came off the bus (its msgpack body); topic must be a known one."""
+        channel = self._channels.get(topic)
         if channel is None:
-            schema = self._writer.register_schema(TOPICS[msg.topic].__name__, "jsonschema", _schema_of(msg.topic))
-            channel = self._writer.register_channel(msg.topic, "msgpack", schema)
-            self._channels[msg.topic] = channel
+            schema = self._writer.register_schema(TOPICS[topic].__name__, "jsonschema", _schema_of(topic))
+            channel = self._writer.register_channel(topic, "msgpack", schema)
+            self._channels[topic] = channel
         t_ns = int(log_time_s * 1e9)
-        self._writer.add_message(channel, log_time=t_ns, data=encode(msg)[1], publish_time=t_ns, sequence=msg.seq)
+        self._writer.add_message(channel, log_time=t_ns, data=body, publish_time=t_ns, sequence=seq)
         self.written += 1
 
     def close(self) -> None:
@@ -95,8 +99,8 @@ class SessionReader:
                         msg = self.decoder.decode([channels[record.channel_id].encode(), record.data])
                         if msg is not None:
                             yield Recorded(record.log_time / 1e9, msg)
-                    elif isinstance(record, Schema):
-                        continue
+                    elif isinstance(record, DataEnd):
+                        return  # the end of the data section: the file was closed properly
             except (McapError, EOFError, ValueError, struct.error) as err:  # a file cut off mid-record
                 self.truncated, self.detail = True, f"{type(err).__name__}: {err}"
 

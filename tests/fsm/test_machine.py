@@ -1,0 +1,121 @@
+"""The state machine's rules, driven by hand-made predictions, plan replies and arm states."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.arm.kinematics import ArmModel
+from app.bus.messages import ArmCommand, ArmState, BallPrediction, FsmState, PlanReply, PlanRequest
+from app.config.loader import config_dir
+from app.fsm.machine import RobotFsm
+from app.physics.model import BallState
+from app.strategy.planner import Plan, Planner
+
+T0 = 1000.0
+V_IN = (0.3, -4.5, 1.2)
+P_HIT = (0.36, -1.2, 0.34)
+
+
+@pytest.fixture(scope="module")
+def arm(cfg):
+    return ArmModel(cfg.arm, cfg.frames.shoulder, config_dir())
+
+
+@pytest.fixture
+def fsm(cfg, arm):
+    return RobotFsm(cfg.fsm, arm, "cooperative", cfg.physics.ball.radius_m)
+
+
+def prediction(t: float, t_hit: float, ball_id: int = 1, p_hit=P_HIT) -> BallPrediction:
+    return BallPrediction(
+        t=t,
+        ball_id=ball_id,
+        t_hit=t_hit,
+        p_hit=p_hit,
+        v_in=V_IN,
+        w_in=(0.0, 0.0, 0.0),
+        covariance=(0.0,) * 36,
+        t_capture=t,
+    )
+
+
+def reply_for(cfg, request: PlanRequest) -> PlanReply:
+    pred = request.prediction
+    plan = Planner(cfg.strategy, cfg.physics, cfg.frames.landing).plan(
+        BallState(pred.t_hit, np.array(pred.p_hit), np.array(pred.v_in), np.zeros(3)), cfg.mode
+    )
+    assert isinstance(plan, Plan)
+    return PlanReply(
+        request_id=request.request_id,
+        ok=True,
+        cid=plan.cid,
+        racket_normal=tuple(plan.racket.normal),
+        racket_velocity=tuple(plan.racket.velocity),
+        t_hit=pred.t_hit,
+        p_hit=pred.p_hit,
+    )
+
+
+def states(out) -> list[str]:
+    return [m.state for m in out if isinstance(m, FsmState)]
+
+
+def test_a_ball_is_tracked_planned_struck_and_the_arm_recovers(cfg, fsm, arm):
+    t_hit = T0 + 0.6
+    assert states(fsm.on_prediction(prediction(T0, t_hit), T0)) == ["tracking"]
+    now = t_hit - cfg.fsm.plan_lead_s + 0.001
+    out = fsm.on_prediction(prediction(now, t_hit), now)
+    (request,) = [m for m in out if isinstance(m, PlanRequest)]
+    out = fsm.on_plan(reply_for(cfg, request), now + 0.02)
+    assert states(out) == ["striking"]
+    (cmd,) = [m for m in out if isinstance(m, ArmCommand)]
+    q = np.array(cmd.q).reshape(-1, 7)
+    k = int(np.argmin(np.abs(np.array(cmd.times) - t_hit)))
+    centre, _ = arm.racket(q[k])
+    assert np.linalg.norm(centre - np.array(P_HIT)) < 0.03  # the face touches the ball there
+    assert states(fsm.tick(t_hit + 0.001)) == ["recovery"]
+    assert states(fsm.tick(cmd.times[-1] + 0.001)) == ["waiting"]
+    assert np.allclose(q[-1], arm.q_wait, atol=1e-6)
+
+
+def test_a_refusal_lets_the_ball_go_with_its_reason(cfg, fsm):
+    t_hit = T0 + 0.5
+    fsm.on_prediction(prediction(T0, t_hit), T0)
+    out = fsm.on_prediction(prediction(T0 + 0.1, t_hit), T0 + 0.1)
+    (request,) = [m for m in out if isinstance(m, PlanRequest)]
+    out = fsm.on_plan(PlanReply(request_id=request.request_id, ok=False, reason="net: cannot clear the net"), T0 + 0.12)
+    (transition,) = [m for m in out if isinstance(m, FsmState)]
+    assert transition.state == "waiting" and "net" in transition.reason
+
+
+def test_a_lost_ball_and_an_unanswered_plan_time_out(cfg, fsm):
+    fsm.on_prediction(prediction(T0, T0 + 0.9), T0)
+    (lost,) = fsm.tick(T0 + cfg.fsm.lost_timeout_s + 0.01)
+    assert lost.state == "waiting" and "lost" in lost.reason
+    t_hit = T0 + 2.0 + 0.4
+    fsm.on_prediction(prediction(T0 + 2.0, t_hit), T0 + 2.0)
+    assert fsm.ball.request_id
+    (late,) = fsm.tick(T0 + 2.0 + cfg.fsm.plan_timeout_s + 0.001)
+    assert late.state == "waiting" and "no plan" in late.reason
+
+
+def test_a_ball_too_close_to_the_hit_is_not_played(cfg, fsm):
+    assert fsm.on_prediction(prediction(T0, T0 + cfg.fsm.min_stroke_s / 2), T0) == []
+    assert fsm.state == "waiting"
+
+
+def test_an_arm_fault_stops_play_until_the_arm_is_healthy(cfg, fsm, arm):
+    st = ArmState(t=T0, q=tuple(arm.q_wait), dq=(0.0,) * 7, drive_states=("FAULT",) * 7, fault="node 3: EMCY 0x7300")
+    fsm.on_prediction(prediction(T0, T0 + 0.8), T0)
+    (fault,) = [m for m in fsm.on_arm_state(st, T0 + 0.01) if isinstance(m, FsmState)]
+    assert fault.state == "fault" and "EMCY" in fault.reason
+    assert fsm.on_prediction(prediction(T0 + 0.02, T0 + 0.8, ball_id=2), T0 + 0.02) == []  # no play while faulted
+    healthy = ArmState(t=T0 + 1, q=tuple(arm.q_wait), dq=(0.0,) * 7, drive_states=("OPERATION ENABLED",) * 7)
+    assert "recovery" in states(fsm.on_arm_state(healthy, T0 + 1.0))
+
+
+def test_a_second_ball_does_not_disturb_the_one_being_played(cfg, fsm):
+    fsm.on_prediction(prediction(T0, T0 + 0.9, ball_id=1), T0)
+    assert fsm.on_prediction(prediction(T0 + 0.01, T0 + 0.7, ball_id=2), T0 + 0.01) == []
+    assert fsm.counters["other_ball"] == 1 and fsm.ball.ball_id == 1

@@ -1,0 +1,90 @@
+"""The service runtime on real sockets: a Node served, bad messages counted, heartbeats, SIGTERM."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import zmq
+
+from app.bus.messages import BallObservation, BallPrediction, Heartbeat
+from app.bus.wire import encode
+from services.runtime import Harness
+from services.tracker import TrackerNode
+from services.transport import Publisher, Subscriber, endpoint
+
+OBS = BallObservation(t=1.0, p=(0.0, 1.0, 0.3), cameras=("ca", "cb"), residual_px=0.2, t_capture=1.0)
+
+
+def test_the_harness_runs_a_node_without_sockets(cfg):
+    harness = Harness(TrackerNode(cfg))
+    for k in range(12):
+        t = 1.0 + 0.005 * k
+        tau = t - 1.0  # a ball thrown towards the robot, drag left out: the filter's noise covers it
+        p = (0.1, 1.0 - 5.0 * tau, 0.3 + 1.5 * tau - 4.905 * tau**2)
+        harness.send(BallObservation(t=t, p=p, cameras=("ca", "cb"), residual_px=0.2), t)
+    assert any(isinstance(m, BallPrediction) for m in harness.outputs)
+
+
+def test_a_service_drops_and_counts_malformed_messages_and_stops_on_sigterm(cfg, tmp_path):
+    runtime = f'bus.runtime_dir="{tmp_path}"'
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "tools.cli",
+            "service",
+            "tracker",
+            "--set",
+            runtime,
+            "--set",
+            "bus.heartbeat_period_s=0.2",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+    ctx = zmq.Context()
+    from app.config import load_config
+
+    c = load_config(sets=[runtime])
+    pub = Publisher(ctx, endpoint(c.bus.endpoints["capture"], c.bus), "capture", 100)
+    sub = Subscriber(ctx, [endpoint(c.bus.endpoints["tracker"], c.bus)], ["sys.heartbeat"], 100)
+    try:
+        deadline, beats = time.monotonic() + 30, []
+        while time.monotonic() < deadline and not beats:
+            if sub.socket.poll(100):
+                beats = [m for m in sub.receive() if isinstance(m, Heartbeat)]
+        assert beats, "no heartbeat from the tracker"
+        bad = [
+            [b"ball.observation", b"\xc1\xc1 not msgpack"],
+            [b"ball.observation"],
+            [b"ball.observation", encode(OBS)[1].replace(b"residual_px", b"residual_qq")],
+        ]
+        for frames in bad * 3:
+            pub.socket.send_multipart(frames)
+        pub.publish(OBS)
+        counters = {}
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            if sub.socket.poll(100):
+                for hb in sub.receive():
+                    counters = hb.counters
+            if counters.get("dropped_malformed", 0) >= 3 and counters.get("received", 0) >= 1:
+                break
+        assert counters["dropped_malformed"] == 3
+        assert counters["dropped_framing"] == 3
+        assert counters["dropped_invalid"] == 3
+        assert counters["observations"] == 1
+        assert proc.poll() is None  # still running
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(10) == 0
+        log = proc.stdout.read().decode()
+        assert '"msg": "stopped"' in log
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        pub.close()
+        sub.close()
+        ctx.term()
