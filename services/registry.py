@@ -18,8 +18,8 @@ SERVICES: dict[str, tuple[str, str]] = {
     "recorder": ("services.recorder", "RecorderNode"),
 }
 # scheduling priority (nice) of each process: the servo, the stub and the perception chain first;
-# the recorder and the planner (asked a few times per ball) yield the CPU to them
-NICE = {"sim": 0, "arm": 0, "capture": 0, "tracker": 0, "fsm": 0, "strategy": 5, "recorder": 10}
+# the recorder yields the CPU to them
+NICE = {"sim": 0, "arm": 0, "capture": 0, "tracker": 0, "fsm": 0, "strategy": 0, "recorder": 10}
 ROBOT = ("arm", "capture", "tracker", "strategy", "fsm", "recorder")  # what runs on the robot
 SIMULATION = ("sim", *ROBOT)  # with the physics stub
 

@@ -1,5 +1,166 @@
-"""placeholder"""
+"""`ttbot replay SESSION.mcap [--speed X] [--offline]`: a recorded session through the pipeline again.
+
+Live: the recorded ball observations are published on the capture endpoint (the replay stands
+in for the capture process, which must not run), re-timed to now and paced by `--speed`, so the
+running tracker, state machine and strategy engine see the session again with their new code
+or config. `--offline` runs those stages in this process as fast as possible (tracker core,
+state machine fed with the recorded arm states, the planner answering at once) and reports
+where their decisions differ from the recorded ones: transitions and plans.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import zmq
+
+from app.arm.kinematics import ArmModel
+from app.bus.messages import ArmState, BallObservation, BallPrediction, FsmState, PlanReply, PlanRequest
+from app.config import Config
+from app.config.loader import config_dir
+from app.errors import TtbotError
+from app.fsm.machine import RobotFsm
+from app.physics.model import BallState
+from app.record.session import SessionReader
+from app.strategy.planner import Planner, Refusal
+from app.tracking.watch import BallWatch
+from services.transport import Publisher, endpoint
 
 
-def register(sub, common):
-    return {}
+def register(sub, common: argparse.ArgumentParser) -> dict:
+    p = sub.add_parser("replay", parents=[common], help="run a recorded session through the pipeline again")
+    p.add_argument("session", help="an MCAP recording (ttbot sim / the recorder)")
+    p.add_argument("--speed", type=float, default=1.0, help="replay speed (live), 2 = twice as fast")
+    p.add_argument("--offline", action="store_true", help="run tracker, fsm and planner here; report differences")
+    p.add_argument("--json", action="store_true", help="one JSON object on the last line")
+    return {"replay": run}
+
+
+def _read(path: str):
+    if not Path(path).is_file():
+        raise TtbotError(f"replay: {path}: no such recording")
+    reader = SessionReader(Path(path))
+    messages = [r.msg for r in reader]
+    return messages, reader
+
+
+def run(args: argparse.Namespace, cfg: Config) -> int:
+    if args.speed <= 0:
+        raise TtbotError("--speed must be > 0")
+    messages, reader = _read(args.session)
+    result = offline(messages, cfg) if args.offline else live(messages, cfg, args.speed)
+    result["truncated_recording"] = reader.truncated
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for key, value in result.items():
+            print(f"{key}: {value}")
+    return 0
+
+
+def live(messages, cfg: Config, speed: float) -> dict:
+    observations = [m for m in messages if isinstance(m, BallObservation)]
+    if not observations:
+        raise TtbotError("replay: the recording holds no ball observations")
+    ctx = zmq.Context()
+    pub = Publisher(ctx, endpoint(cfg.bus.endpoints["capture"], cfg.bus), "replay", cfg.bus.sndhwm)
+    try:
+        time.sleep(0.5)  # slow joiners: let the tracker's subscription arrive before the first message
+        t0, start = observations[0].t, time.time()
+        for obs in observations:
+            due = start + (obs.t - t0) / speed
+            time.sleep(max(0.0, due - time.time()))
+            now = time.time()
+            pub.publish(replace(obs, t=start + (obs.t - t0), t_capture=now))
+    finally:
+        pub.close()
+        ctx.term()
+    return {"published": len(observations), "dropped": pub.dropped, "seconds": time.time() - start}
+
+
+def offline(messages, cfg: Config) -> dict:
+    """Tracker, state machine and planner in-process on the recorded observations and arm states."""
+    watch = BallWatch(cfg.physics, cfg.tracker, cfg.hitting)
+    fsm = RobotFsm(
+        cfg.fsm, ArmModel(cfg.arm, cfg.frames.shoulder, config_dir()), cfg.mode.name, cfg.physics.ball.radius_m
+    )
+    planner = Planner(cfg.strategy, cfg.physics, cfg.frames.landing)
+    transitions, plans, predictions = [], [], 0
+    recorded_transitions = [(m.t, m.state) for m in messages if isinstance(m, FsmState)]
+    recorded_plans = [m for m in messages if isinstance(m, PlanReply)]
+
+    def handle(out, now):
+        nonlocal predictions
+        queue = list(out)
+        while queue:
+            msg = queue.pop(0)
+            if isinstance(msg, FsmState):
+                transitions.append((msg.t, msg.state))
+            elif isinstance(msg, BallPrediction):
+                predictions += 1
+                queue += fsm.on_prediction(msg, now)
+            elif isinstance(msg, PlanRequest):
+                reply = _plan(planner, msg, cfg)
+                plans.append(reply)
+                queue += fsm.on_plan(reply, now)
+
+    for msg in messages:
+        if isinstance(msg, BallObservation):
+            handle(watch.observe(msg), msg.t)
+            handle(fsm.tick(msg.t), msg.t)
+        elif isinstance(msg, ArmState):
+            handle(fsm.on_arm_state(msg, msg.t), msg.t)
+    return {
+        "observations": watch.counters["observations"],
+        "predictions": predictions,
+        "transitions": len(transitions),
+        "recorded_transitions": len(recorded_transitions),
+        "transition_differences": _differences(recorded_transitions, transitions),
+        "plans": len(plans),
+        "recorded_plans": len(recorded_plans),
+        "plan_differences": _plan_differences(recorded_plans, plans),
+    }
+
+
+def _plan(planner: Planner, req: PlanRequest, cfg: Config) -> PlanReply:
+    pred = req.prediction
+    w = np.array(pred.w_in) if cfg.strategy.use_spin_estimate else np.zeros(3)
+    plan = planner.plan(BallState(pred.t_hit, np.array(pred.p_hit), np.array(pred.v_in), w), cfg.mode)
+    if isinstance(plan, Refusal):
+        return PlanReply(request_id=req.request_id, ok=False, reason=plan.reason)
+    return PlanReply(
+        request_id=req.request_id,
+        ok=True,
+        cid=float(min(max(plan.cid, 0.0), 1.0)),
+        p_target=(float(plan.target_xy[0]), float(plan.target_xy[1]), 0.0),
+        racket_normal=tuple(float(v) for v in plan.racket.normal),
+        racket_velocity=tuple(float(v) for v in plan.racket.velocity),
+        t_hit=pred.t_hit,
+        p_hit=pred.p_hit,
+    )
+
+
+def _differences(recorded: list[tuple[float, str]], replayed: list[tuple[float, str]], tolerance_s: float = 0.05):
+    """Transitions of one run that the other does not make within tolerance_s (state and time)."""
+
+    def unmatched(a, b):
+        return [(round(t, 3), s) for t, s in a if not any(s == s2 and abs(t - t2) <= tolerance_s for t2, s2 in b)]
+
+    return {"only_recorded": unmatched(recorded, replayed)[:20], "only_replayed": unmatched(replayed, recorded)[:20]}
+
+
+def _plan_differences(recorded: list[PlanReply], replayed: list[PlanReply], tolerance_s: float = 0.02) -> list[dict]:
+    """Plans for the same hit (t_hit within tolerance_s) whose outcome or target differs."""
+    out = []
+    for rec in recorded:
+        twin = next((p for p in replayed if abs(p.t_hit - rec.t_hit) <= tolerance_s), None)
+        if twin is None:
+            out.append({"t_hit": round(rec.t_hit, 3), "recorded": rec.ok, "replayed": "no plan"})
+        elif twin.ok != rec.ok or np.hypot(*(np.array(twin.p_target[:2]) - np.array(rec.p_target[:2]))) > 0.01:
+            out.append({"t_hit": round(rec.t_hit, 3), "recorded": rec.p_target[:2], "replayed": twin.p_target[:2]})
+    return out[:20]

@@ -147,7 +147,7 @@ def plan_strike(
     """A stroke from (q0, dq0) at t0 reaching the racket command at t_hit, then the recovery."""
     if t_hit - t0 <= 0.05:
         raise PlanningRefusal("too_little_time", f"{(t_hit - t0) * 1000:.0f} ms to the hit")
-    ik = arm.solve(centre, normal, q0)
+    ik = arm.solve(centre, normal)  # seeded at the waiting posture: the same IK branch whatever the arm is doing
     if not ik.ok:
         raise PlanningRefusal(ik.reason, f"racket pose missed by {ik.position_error_m * 1000:.1f} mm")
     dq_hit = arm.joint_velocity(ik.q, velocity)
