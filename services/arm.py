@@ -13,9 +13,8 @@ from __future__ import annotations
 import logging
 import time
 
-import numpy as np
-
 from app.arm.kinematics import ArmModel
+from app.arm.knots import Trajectory
 from app.arm.servo_link import ServoLink
 from app.bus.messages import ArmCommand, ArmState, Message
 from app.config import Config
@@ -23,23 +22,6 @@ from app.config.loader import config_dir
 from services.runtime import Node
 
 log = logging.getLogger("ttbot.arm")
-
-
-class Trajectory:
-    """An arm.command's knots, linearly interpolated (the knots are one servo period apart)."""
-
-    def __init__(self, cmd: ArmCommand, applied_t: float) -> None:
-        self.cmd = cmd
-        self.times = np.asarray(cmd.times, float)
-        self.q = np.asarray(cmd.q, float).reshape(-1, 7)
-        self.applied_t = applied_t
-
-    def at(self, t: float) -> np.ndarray:
-        k = int(np.clip(np.searchsorted(self.times, t) - 1, 0, len(self.times) - 1))
-        if k + 1 >= len(self.times):
-            return self.q[-1].copy()
-        s = min(max((t - self.times[k]) / (self.times[k + 1] - self.times[k]), 0.0), 1.0)
-        return self.q[k] + s * (self.q[k + 1] - self.q[k])
 
 
 class ArmNode(Node):

@@ -202,12 +202,17 @@ class Service:
                     self.errors["reply_dropped"] += 1
         self.pub.publish(msg)  # requests and replies too: the recorder keeps them
 
-    def _on_request(self) -> None:
+    @staticmethod
+    def _waiting(sock: zmq.Socket):
+        """Every multipart message waiting on sock now."""
         while True:
             try:
-                frames = self.replies.recv_multipart(flags=zmq.NOBLOCK)
+                yield sock.recv_multipart(flags=zmq.NOBLOCK)
             except zmq.Again:
                 return
+
+    def _on_request(self) -> None:
+        for frames in self._waiting(self.replies):
             if len(frames) < 3:
                 self.request_decoder.dropped["framing"] += 1
                 continue
@@ -218,21 +223,13 @@ class Service:
             self._handle("plan request", lambda m=msg: self.node.on_message(m, time.time()))
 
     def _on_reply(self) -> None:
-        while True:
-            try:
-                frames = self.requests.recv_multipart(flags=zmq.NOBLOCK)
-            except zmq.Again:
-                return
+        for frames in self._waiting(self.requests):
             msg = self.request_decoder.decode(frames[1:] if frames and frames[0] == b"" else frames)
             if isinstance(msg, PlanReply):
                 self._handle("plan reply", lambda m=msg: self.node.on_message(m, time.time()))
 
     def _on_raw(self, sub: Subscriber) -> None:
-        while True:
-            try:
-                frames = sub.socket.recv_multipart(flags=zmq.NOBLOCK)
-            except zmq.Again:
-                return
+        for frames in self._waiting(sub.socket):
             topic = frames[0].decode("utf-8", "replace") if len(frames) == 2 else ""
             if topic not in TOPICS:
                 sub.decoder.dropped["unknown_topic" if len(frames) == 2 else "framing"] += 1

@@ -15,42 +15,13 @@ from app.arm.kinematics import ArmModel
 from app.bus.messages import ArmState, Message, SimEvent
 from app.config import Config
 from app.config.loader import config_dir
-from app.physics.model import BallState
-from app.sim.ball_states import load_ball_states, shared_data_dir
-from app.sim.stub import PhysicsStub, reachable_serves
+from app.sim.opponent import opponent_balls
+from app.sim.stub import PhysicsStub
 from app.sim.world import true_physics
-from app.strategy.planner import Planner, Refusal
 from app.strategy.region import LandingRegion
 from services.runtime import Node
 
 log = logging.getLogger("ttbot.sim")
-
-
-def opponent_balls(cfg: Config, arm: ArmModel, rng: np.random.Generator) -> list[BallState]:
-    """The ball states the opponent plays: the data set's, or a drill partner's reachable ones."""
-    balls = load_ball_states(shared_data_dir(cfg.paths) / cfg.sim.ball_states)
-    if cfg.sim.incoming_only:
-        balls = balls.towards_robot()
-    states = [balls.state(int(i)) for i in rng.permutation(len(balls))]
-    if not cfg.sim.opponent.reachable_only:
-        return states
-    planner = Planner(cfg.strategy, cfg.physics, cfg.frames.landing)
-
-    def plan_return(p_rein: BallState):
-        plan = planner.plan(BallState(p_rein.t, p_rein.p, p_rein.v, np.zeros(3)), cfg.mode)
-        return None if isinstance(plan, Refusal) else plan.racket
-
-    pool = reachable_serves(
-        states,
-        true_physics(cfg.physics, cfg.world),
-        cfg.hitting.plane_y_m,
-        cfg.hitting.bounces_allowed,
-        plan_return,
-        arm,
-        cfg.fsm.min_stroke_s,  # stricter than the fsm's plan lead: a margin for the tracker's error
-        cfg.sim.opponent.reachable_pool,
-    )
-    return pool
 
 
 class SimNode(Node):

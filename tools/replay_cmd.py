@@ -25,9 +25,9 @@ from app.config import Config
 from app.config.loader import config_dir
 from app.errors import TtbotError
 from app.fsm.machine import RobotFsm
-from app.physics.model import BallState
 from app.record.session import SessionReader
-from app.strategy.planner import Planner, Refusal
+from app.strategy.planner import Planner
+from app.strategy.requests import answer
 from app.tracking.watch import BallWatch
 from services.transport import Publisher, endpoint
 
@@ -105,7 +105,7 @@ def offline(messages, cfg: Config) -> dict:
                 predictions += 1
                 queue += fsm.on_prediction(msg, now)
             elif isinstance(msg, PlanRequest):
-                reply = _plan(planner, msg, cfg)
+                reply = answer(planner, msg, cfg.mode, cfg.strategy.use_spin_estimate)[0]
                 plans.append(reply)
                 queue += fsm.on_plan(reply, now)
 
@@ -125,24 +125,6 @@ def offline(messages, cfg: Config) -> dict:
         "recorded_plans": len(recorded_plans),
         "plan_differences": _plan_differences(recorded_plans, plans),
     }
-
-
-def _plan(planner: Planner, req: PlanRequest, cfg: Config) -> PlanReply:
-    pred = req.prediction
-    w = np.array(pred.w_in) if cfg.strategy.use_spin_estimate else np.zeros(3)
-    plan = planner.plan(BallState(pred.t_hit, np.array(pred.p_hit), np.array(pred.v_in), w), cfg.mode)
-    if isinstance(plan, Refusal):
-        return PlanReply(request_id=req.request_id, ok=False, reason=plan.reason)
-    return PlanReply(
-        request_id=req.request_id,
-        ok=True,
-        cid=float(min(max(plan.cid, 0.0), 1.0)),
-        p_target=(float(plan.target_xy[0]), float(plan.target_xy[1]), 0.0),
-        racket_normal=tuple(float(v) for v in plan.racket.normal),
-        racket_velocity=tuple(float(v) for v in plan.racket.velocity),
-        t_hit=pred.t_hit,
-        p_hit=pred.p_hit,
-    )
 
 
 def _differences(recorded: list[tuple[float, str]], replayed: list[tuple[float, str]], tolerance_s: float = 0.05):

@@ -19,7 +19,7 @@ from pathlib import Path
 import zmq
 
 from app.bus.messages import Heartbeat, SimEvent
-from app.config import Config
+from app.config import Config, load_config
 from app.errors import TtbotError
 from app.record.session import SessionReader
 from app.record.summary import SessionSummary, summarise
@@ -27,6 +27,8 @@ from app.strategy.designation import to_world
 from app.strategy.region import LandingRegion
 from services.registry import NICE, ROBOT
 from services.transport import Subscriber, endpoint
+from tools.cli import overlays
+from tools.service_cmd import config_argv
 from tools.supervisor import Supervisor
 
 START_TIMEOUT_S = 60.0
@@ -39,12 +41,15 @@ def register(sub, common: argparse.ArgumentParser) -> dict:
     p.add_argument("--mode", choices=["cooperative", "competitive"], help="mode overlay")
     p.add_argument("--json", action="store_true", help="one JSON object on the last line")
     p.add_argument("--out", default=None, help="folder for the recording, logs and plot (default data_dir/sessions)")
+    p.add_argument(
+        "--keep-memory",
+        action="store_true",
+        help="learn on from the configured learning memory (default: a fresh memory for this session)",
+    )
     return {"sim": run}
 
 
 def _config_argv(args: argparse.Namespace, extra: list[str]) -> list[str]:
-    from tools.service_cmd import config_argv
-
     return config_argv(args) + [a for s in extra for a in ("--set", s)]
 
 
@@ -63,9 +68,8 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
         f'bus.runtime_dir="{runtime}"',
         "can.simulated=true",
     ]
-    from app.config import load_config
-    from tools.cli import overlays
-
+    if not args.keep_memory:  # a session learns from nothing unless told: its outcome does not depend on earlier runs
+        extra.append(f'paths.data_dir="{out_dir / f"sim-{stamp}-data"}"')
     cfg = load_config(overlays(args), [*args.set, *extra])
     sup = Supervisor([*ROBOT, "sim"], _config_argv(args, extra), log_dir=out_dir / f"sim-{stamp}-logs", nice=NICE)
     ctx = zmq.Context()

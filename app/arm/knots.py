@@ -1,0 +1,25 @@
+"""An arm command as the servo follows it: knots (time, q) interpolated linearly between them."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from app.bus.messages import ArmCommand
+
+
+class Trajectory:
+    """An arm.command's knots, one servo period apart, so linear interpolation is exact at the knots."""
+
+    def __init__(self, cmd: ArmCommand, applied_t: float) -> None:
+        self.cmd = cmd
+        self.times = np.asarray(cmd.times, float)  # [s]
+        self.q = np.asarray(cmd.q, float).reshape(-1, 7)  # [rad]
+        self.applied_t = applied_t  # when it became the servo's setpoint source [s]
+
+    def at(self, t: float) -> np.ndarray:
+        """The setpoint [rad] at time t [s]: the first knot before, the last knot after."""
+        k = int(np.clip(np.searchsorted(self.times, t) - 1, 0, len(self.times) - 1))
+        if k + 1 >= len(self.times):
+            return self.q[-1].copy()
+        s = min(max((t - self.times[k]) / (self.times[k + 1] - self.times[k]), 0.0), 1.0)
+        return self.q[k] + s * (self.q[k + 1] - self.q[k])

@@ -1,0 +1,66 @@
+"""The strategy engine's answer to a plan request: P_rein from the prediction, the plan as a reply."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from app.bus.messages import PlanReply, PlanRequest
+from app.config.sections import ModeConfig
+from app.physics.model import BallState
+from app.strategy.planner import Plan, Planner, Refusal
+
+
+def _vec(a) -> tuple[float, float, float]:
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+def answer(
+    planner: Planner, req: PlanRequest, mode: ModeConfig, use_spin: bool
+) -> tuple[PlanReply, BallState, Plan | None]:
+    """The reply to `req` (the request's mode name over `mode`), the P_rein it planned for, and the plan."""
+    pred = req.prediction
+    w = np.array(pred.w_in) if use_spin else np.zeros(3)
+    p_rein = BallState(pred.t_hit, np.array(pred.p_hit), np.array(pred.v_in), w)
+    if req.mode in ("cooperative", "competitive"):
+        mode = replace(mode, name=req.mode)
+    plan = planner.plan(p_rein, mode)
+    env = {"request_id": req.request_id, "t_capture": req.t_capture}
+    if isinstance(plan, Refusal):
+        return PlanReply(ok=False, reason=f"{plan.reason}: {plan.detail}", **env), p_rein, None
+    reply = PlanReply(
+        ok=True,
+        cid=float(min(max(plan.cid, 0.0), 1.0)),
+        p_target=(float(plan.target_xy[0]), float(plan.target_xy[1]), 0.0),
+        v_out=_vec(plan.v_out),
+        dv_out=_vec(plan.dv_out),
+        racket_normal=_vec(plan.racket.normal),
+        racket_velocity=_vec(plan.racket.velocity),
+        t_hit=p_rein.t,
+        p_hit=_vec(p_rein.p),
+        **env,
+    )
+    return reply, p_rein, plan
+
+
+class ReturnLog:
+    """The last few planned returns, so a landing event finds the return it belongs to."""
+
+    def __init__(self, max_flight_s: float, keep: int = 8) -> None:
+        self.max_flight_s = max_flight_s  # a landing later than this after the hit is not that return's [s]
+        self.keep = keep
+        self.planned: list[tuple[BallState, Plan]] = []  # (P_rein, plan), newest last
+
+    def add(self, p_rein: BallState, plan: Plan) -> None:
+        self.planned = [*self.planned[1 - self.keep :], (p_rein, plan)]
+
+    def match(self, t_landing: float) -> tuple[BallState, Plan] | None:
+        """The newest plan for a hit before t_landing [s] (the refined one of a ball planned twice);
+        it and every older plan are then forgotten: one landing per return."""
+        found = [(p, plan) for p, plan in self.planned if 0.0 < t_landing - p.t < self.max_flight_s]
+        if not found:
+            return None
+        p_rein, plan = found[-1]
+        self.planned = [e for e in self.planned if e[0].t > p_rein.t]
+        return p_rein, plan
