@@ -68,7 +68,7 @@ class ArmNode(Node):
                 log.error(f"arm stopped: {fault}")
             self.count["faults"] = 1
         else:
-            self.link.cycle(self.current.at(t_set) if self.current is not None else self.hold)
+            self.link.cycle(self.current.at(t_set) if self.current is not None else self.hold, now)
         cur = self.current
         return [
             ArmState(

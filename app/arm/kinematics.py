@@ -31,6 +31,7 @@ class ArmConfig:
     ik_damping: float = param(gt=0.0)
     ik_tolerance_m: float = param(gt=0.0)  # position tolerance; the normal's is this per metre [rad]
     ik_nullspace_gain: float = param(ge=0.0, le=1.0)
+    contact_slack_m: float = param(ge=0.0, le=0.06)  # the ball may meet the face this far off its centre
 
 
 @dataclass(frozen=True)
@@ -84,15 +85,21 @@ class ArmModel:
         R = self.R_ws
         return R @ pose.translation + self.t_ws, R @ pose.rotation[:, 2], np.vstack([R @ J[:3], R @ J[3:]])
 
-    def solve(self, centre: np.ndarray, normal: np.ndarray, q0: np.ndarray | None = None) -> IkResult:
-        """Joint angles putting the racket centre at `centre` with face normal `normal` (world)."""
+    def solve(
+        self, centre: np.ndarray, normal: np.ndarray, q0: np.ndarray | None = None, slack_m: float = 0.0
+    ) -> IkResult:
+        """Joint angles putting the racket centre at `centre` with face normal `normal` (world).
+
+        With slack_m > 0 the centre may end up to slack_m from `centre` within the face's plane
+        (the ball then meets the face off its centre); the distance along the normal is still exact.
+        """
         cfg = self.cfg
         q = (self.q_wait if q0 is None else np.asarray(q0, float)).copy()
         n_des = np.asarray(normal, float) / np.linalg.norm(normal)
         lam2 = cfg.ik_damping**2
         for _ in range(cfg.ik_iterations):
             p, n, J = self._pose_and_jacobian(q)
-            e_p = centre - p
+            e_p = _in_plane_slack(centre - p, n_des, slack_m)
             e_n = np.cross(n, n_des)  # rotation that turns n onto n_des (small angle)
             if np.linalg.norm(e_p) < cfg.ik_tolerance_m and np.linalg.norm(e_n) < cfg.ik_tolerance_m:
                 break
@@ -108,7 +115,7 @@ class ArmModel:
             dq = inv @ err + cfg.ik_nullspace_gain * null @ (self.q_wait - q)
             q = np.clip(q + dq, self.q_min, self.q_max)
         p, n = self.racket(q)
-        pos_err = float(np.linalg.norm(centre - p))
+        pos_err = float(np.linalg.norm(_in_plane_slack(centre - p, n_des, slack_m)))
         ang_err = float(np.arccos(np.clip(n @ n_des, -1.0, 1.0)))
         if pos_err > 10 * cfg.ik_tolerance_m or ang_err > 10 * cfg.ik_tolerance_m:
             at_limit = np.any(np.isclose(q, self.q_min) | np.isclose(q, self.q_max))
@@ -121,6 +128,16 @@ class ArmModel:
         _, n, J = self._pose_and_jacobian(q)
         task = np.vstack([J[:3], _perpendicular_basis(n) @ J[3:]])
         return np.linalg.pinv(task) @ np.concatenate([v_racket, np.zeros(2)])
+
+
+def _in_plane_slack(e_p: np.ndarray, n: np.ndarray, slack_m: float) -> np.ndarray:
+    """The position error with up to slack_m of its component in the plane normal to n forgiven."""
+    if slack_m <= 0.0:
+        return e_p
+    along = (e_p @ n) * n
+    in_plane = e_p - along
+    size = float(np.linalg.norm(in_plane))
+    return along + (in_plane * (1.0 - slack_m / size) if size > slack_m else 0.0)
 
 
 def _perpendicular_basis(n: np.ndarray) -> np.ndarray:

@@ -29,27 +29,31 @@ class SafetyLimiter:
         self._q = np.clip(np.asarray(q, float), self.q_min, self.q_max)
         self._dq = np.zeros(len(self.q_min))
 
-    def limit(self, q_cmd: np.ndarray) -> np.ndarray:
-        """The setpoint to send for the wanted q_cmd."""
+    def limit(self, q_cmd: np.ndarray, dt_s: float | None = None) -> np.ndarray:
+        """The setpoint to send for the wanted q_cmd, dt_s [s] after the last one (default: the period).
+
+        A host cycle that comes late samples the trajectory further on: measured over the real
+        time between setpoints that is the same velocity, not a jump to be clamped."""
         if self._q is None:
             raise RuntimeError("reset() the limiter with the measured position first")
+        dt = self.dt if dt_s is None else float(dt_s)
         q = np.asarray(q_cmd, float)
         if q.shape != self._q.shape or not np.all(np.isfinite(q)):
             self.counts["rejected"] += 1
-            q = self._q + self._dq * self.dt
+            q = self._q + self._dq * dt
         if np.any((q < self.q_min) | (q > self.q_max)):
             self.counts["position"] += 1
             q = np.clip(q, self.q_min, self.q_max)
-        dq = (q - self._q) / self.dt
+        dq = (q - self._q) / dt
         # acceleration first: the velocity may only change by ddq_max dt per cycle
-        dq_lo, dq_hi = self._dq - self.ddq_max * self.dt, self._dq + self.ddq_max * self.dt
+        dq_lo, dq_hi = self._dq - self.ddq_max * dt, self._dq + self.ddq_max * dt
         if np.any((dq < dq_lo) | (dq > dq_hi)):
             self.counts["acceleration"] += 1
             dq = np.clip(dq, dq_lo, dq_hi)
         if np.any(np.abs(dq) > self.dq_max):
             self.counts["velocity"] += 1
             dq = np.clip(dq, -self.dq_max, self.dq_max)
-        q = np.clip(self._q + dq * self.dt, self.q_min, self.q_max)
-        self._dq = (q - self._q) / self.dt
+        q = np.clip(self._q + dq * dt, self.q_min, self.q_max)
+        self._dq = (q - self._q) / dt
         self._q = q
         return q.copy()

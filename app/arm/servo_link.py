@@ -26,7 +26,14 @@ from canopen.profiles.p402 import BaseNode402
 
 from app.arm.kinematics import ArmModel
 from app.arm.safety import SafetyLimiter
-from app.arm.sim_drives import CSP_MODE, DriveSimConfig, SimulatedDrive, refresh_pdo_maps, start_drives
+from app.arm.sim_drives import (
+    CSP_MODE,
+    MAX_SYNC_GAP,
+    DriveSimConfig,
+    SimulatedDrive,
+    refresh_pdo_maps,
+    start_drives,
+)
 from app.errors import DeviceError
 from app.schema import param
 
@@ -65,6 +72,7 @@ class ServoLink:
         self.network = canopen.Network()
         self.drive_network: canopen.Network | None = None
         self.drives: list[SimulatedDrive] = []
+        self._last_cycle: float | None = None  # host time of the last cycle [s]
         self.nodes: list[BaseNode402] = []
         self.fault = ""
         self.emcy: list[str] = []
@@ -195,11 +203,12 @@ class ServoLink:
                 return self.fault
         return ""
 
-    def send(self, q_cmd: np.ndarray) -> np.ndarray | None:
-        """Clamp and send one setpoint [rad]; None (nothing sent) once the arm is stopped."""
+    def send(self, q_cmd: np.ndarray, dt_s: float | None = None) -> np.ndarray | None:
+        """Clamp and send one setpoint [rad], dt_s [s] after the last (default: the period);
+        None (nothing sent) once the arm is stopped."""
         if self.fault:
             return None
-        q = self.limiter.limit(q_cmd)
+        q = self.limiter.limit(q_cmd, dt_s)
         counts = np.round(q * self.scale).astype(int)
         for node, target in zip(self.nodes, counts, strict=True):
             rpdo = node.rpdo[1]
@@ -214,9 +223,13 @@ class ServoLink:
         every drive applies exactly one new setpoint per SYNC whatever the host's timing jitter."""
         self.network.sync.stop()
 
-    def cycle(self, q_cmd: np.ndarray) -> np.ndarray | None:
-        """One servo cycle after take_sync: send the setpoint, then the SYNC that applies it."""
-        q = self.send(q_cmd)
+    def cycle(self, q_cmd: np.ndarray, now: float) -> np.ndarray | None:
+        """One servo cycle at host time now [s] after take_sync: the setpoint, then the SYNC that
+        applies it. The limiter measures the setpoints' motion over the real time since the last
+        cycle (within MAX_SYNC_GAP periods): the drives run for that time too (sim_drives)."""
+        dt = self.period if self._last_cycle is None else now - self._last_cycle
+        self._last_cycle = now
+        q = self.send(q_cmd, min(max(dt, 0.5 * self.period), MAX_SYNC_GAP * self.period))
         if q is not None:
             self.network.sync.transmit()
         return q

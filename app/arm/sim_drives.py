@@ -57,6 +57,9 @@ def command_of(controlword: int) -> str:
     return {0x06: "shutdown", 0x07: "switch_on", 0x0F: "enable"}.get(low, "none")
 
 
+MAX_SYNC_GAP = 4.0  # periods: a longer gap between SYNCs moves the motor as if it were this long
+
+
 @dataclass(frozen=True)
 class DriveSimConfig:
     """Motor dynamics of a simulated drive."""
@@ -79,6 +82,7 @@ class SimulatedDrive:
         self.node = canopen.LocalNode(node_id, str(eds))
         network.add_node(self.node)
         self.period = sync_period_s
+        self._last_sync = 0.0  # bus time of the last SYNC [s]
         self.cfg = cfg
         self.state = "SWITCH ON DISABLED"
         self.position = position  # counts
@@ -129,16 +133,22 @@ class SimulatedDrive:
         rpdo = self.node.rpdo[1]
         if rpdo.is_received:
             self._apply_controlword(rpdo["Controlword"].raw)
+        # the motor runs for the time since the last SYNC, not the nominal period: a host's late
+        # cycle must not look like a speed-up (bounded, so a long silence is not one big jump)
+        dt = min(max(timestamp - self._last_sync, 0.5 * self.period), MAX_SYNC_GAP * self.period)
+        if self._last_sync == 0.0:
+            dt = self.period
+        self._last_sync = timestamp
         with self._lock:
             if self.state == "OPERATION ENABLED" and self._get("Modes of operation") == CSP_MODE:
                 target = rpdo["Target position"].raw if rpdo.is_received else self.position
                 v_max = float(self._get("Max motor speed")) or float("inf")
                 # first-order lag towards the target, speed limited: the drive's position loop
-                wanted = (target - self.position) / max(self.cfg.lag_s, self.period)
+                wanted = (target - self.position) / max(self.cfg.lag_s, dt)
                 self.velocity = max(-v_max, min(v_max, wanted))
             else:
                 self.velocity = 0.0  # quick stop and disabled drives hold still
-            self.position = round(self.position + self.velocity * self.period)
+            self.position = round(self.position + self.velocity * dt)
         self._publish()
         self.node.tpdo[1].transmit()
         if self.node.tpdo[2].enabled:

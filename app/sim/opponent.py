@@ -35,5 +35,5 @@ def opponent_balls(cfg: Config, arm: ArmModel, rng: np.random.Generator) -> list
         plan_return,
         arm,
         cfg.fsm.min_stroke_s,  # stricter than the fsm's plan lead: a margin for the tracker's error
-        cfg.sim.opponent.reachable_pool,
+        cfg.sim.opponent,
     )

@@ -19,6 +19,7 @@ which the racket's pose and velocity come by forward kinematics (pinocchio).
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +49,8 @@ class OpponentConfig:
     delay_s: float = param(ge=0.0, le=2.0)  # from the return's bounce on its half to its hit [s]
     reachable_only: bool  # play only balls the robot's arm can reach (a drill partner)
     reachable_pool: int = param(ge=1, le=10_000)  # such balls found at start-up
+    reach_margin_m: float = param(ge=0.0, le=0.2)  # ... reachable with the hit point this far off in x and z
+    reach_speed_margin: float = param(ge=1.0, le=2.0)  # ... and with the racket this much faster
 
 
 @dataclass(frozen=True)
@@ -59,6 +62,7 @@ class RallyConfig:
     max_rally: int = param(ge=1)  # a rally ends after this many returns of the robot
     serve_pause_s: float = param(ge=0.0, le=60.0)  # between rallies [s]
     racket_radius_m: float = param(gt=0.0, le=0.2)  # the blade's radius
+    contact_depth_m: float = param(ge=0.0, le=0.1)  # a ball found this far into the face is touching it
     miss_y_m: float = param(le=-1.37)  # an incoming ball past this y is missed [m]
 
 
@@ -233,9 +237,11 @@ class PhysicsStub:
         n = rk.normal
         d0 = float(n @ (b0.p - rk.at(b0.t))) - r
         d1 = float(n @ (b1.p - rk.at(b1.t))) - r
-        if not (d0 >= 0.0 > d1):
+        # the racket is known only at its reported states: a new one may show the ball already a
+        # little into the face (it moved more than the last state's velocity said); still a touch
+        if d1 >= 0.0 or d0 < -self.cfg.contact_depth_m or float(n @ (b1.v - rk.velocity)) >= 0.0:
             return None
-        tc = b0.t + (b1.t - b0.t) * d0 / (d0 - d1)
+        tc = b0.t + (b1.t - b0.t) * d0 / (d0 - d1) if d0 >= 0.0 else b0.t
         at = fly(b0, self.physics, Stop(bounces_allowed=MAX_BOUNCES, until_t=tc)).state
         offset = at.p - rk.at(tc)
         if np.linalg.norm(offset - n * (n @ offset)) > self.cfg.racket_radius_m:
@@ -267,25 +273,31 @@ def reachable_serves(
     plan_return,
     arm: ArmModel,
     lead_s: float,
-    pool: int,
+    cfg: OpponentConfig,
 ) -> list[BallState]:
-    """The first `pool` of `states` (in their order) whose crossing of the hitting plane the arm
-    can strike: a return is planned (`plan_return(p_rein)` gives a RacketCommand or None) and
-    a stroke from the waiting posture lead_s before the hit is within the arm's limits."""
+    """The first `cfg.reachable_pool` of `states` (in their order) whose crossing of the hitting
+    plane the arm can strike with a margin: a return is planned (`plan_return(p_rein)` gives a
+    RacketCommand or None) and a stroke from the waiting posture lead_s before the hit is within
+    the arm's limits for the hit point and for it moved by reach_margin_m in x or z, with the
+    racket reach_speed_margin faster (the tracker's error and the learned correction need room)."""
+    m = cfg.reach_margin_m
+    offsets = [np.zeros(3), *(np.array(d) for d in ([m, 0, 0], [-m, 0, 0], [0, 0, m], [0, 0, -m]) if m > 0.0)]
     found: list[BallState] = []
     for state in states:
         crossing = plane_crossing(state, physics, plane_y, bounces_allowed)
         racket = plan_return(crossing) if crossing is not None else None
         if racket is None:
             continue
+        centre = face_centre(crossing.p, racket.normal, physics.ball.radius_m)
         try:
-            centre = face_centre(crossing.p, racket.normal, physics.ball.radius_m)
-            plan_strike(
-                arm, crossing.t - lead_s, arm.q_wait, np.zeros(7), crossing.t, centre, racket.normal, racket.velocity
-            )
+            for offset, speed in itertools.product(offsets, {1.0, cfg.reach_speed_margin}):
+                v = speed * racket.velocity
+                plan_strike(
+                    arm, crossing.t - lead_s, arm.q_wait, np.zeros(7), crossing.t, centre + offset, racket.normal, v
+                )
         except PlanningRefusal:
             continue
         found.append(state)
-        if len(found) >= pool:
+        if len(found) >= cfg.reachable_pool:
             break
     return found

@@ -75,6 +75,24 @@ def test_a_strike_is_tracked_by_the_drives_within_1_cm_of_its_path(link, arm):
     assert not link.limiter.counts  # the planner's trajectory never needed clamping
 
 
+def test_a_late_host_cycle_keeps_the_joint_speed_of_the_trajectory(link):
+    """Cycles sample the trajectory at host time; one comes three periods late (a busy host):
+    the limiter sees the same speed over the real gap and the drives run for that gap."""
+    q0 = link.bring_up()
+    link.take_sync()
+    v = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # rad/s
+    t0 = time.time()
+    speeds = []
+    for k in range(40):
+        time.sleep(link.period * (3 if k == 25 else 1))
+        now = time.time()
+        link.cycle(q0 + v * (now - t0), now)
+        assert wait_for(lambda: link.sampled_at() >= now - 1e-3, 0.05)
+        speeds.append(link.velocities()[0])
+    assert not link.limiter.counts
+    assert speeds[26] == pytest.approx(0.5, rel=0.25) and speeds[-1] == pytest.approx(0.5, rel=0.25)
+
+
 def test_an_emcy_stops_the_arm_with_quick_stop(link):
     link.bring_up()
     link.drives[2].fault()

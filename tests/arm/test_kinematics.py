@@ -53,3 +53,14 @@ def test_joint_velocities_give_the_racket_velocity_without_turning_its_face(arm)
     n = arm.racket(q)[1]
     assert J[:3] @ dq == pytest.approx(v, abs=1e-9)
     assert np.cross(J[3:] @ dq, n) == pytest.approx(np.zeros(3), abs=1e-9)  # only spins about the normal
+
+
+def test_a_pose_just_out_of_reach_meets_the_ball_off_the_face_centre_with_slack(arm):
+    normal = np.array([0.0, 0.95, 0.3]) / np.linalg.norm([0.0, 0.95, 0.3])
+    centre = np.array([0.84, -1.2, 0.35])  # 17 mm beyond what the face centre reaches
+    assert not arm.solve(centre, normal).ok
+    ik = arm.solve(centre, normal, slack_m=0.03)
+    assert ik.ok and arm.within_limits(ik.q)
+    d = centre - arm.racket(ik.q)[0]
+    assert abs(d @ normal) < 1e-3  # the face plane still goes through the contact point
+    assert np.linalg.norm(d - (d @ normal) * normal) <= 0.03 + 1e-3  # inside the forgiven circle on the face

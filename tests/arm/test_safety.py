@@ -46,3 +46,20 @@ def test_a_non_finite_setpoint_is_rejected_and_the_motion_coasts_on():
     lim.limit(np.array([0.0004, 0.0]))
     q = lim.limit(np.array([np.nan, 0.0]))
     assert np.all(np.isfinite(q)) and lim.counts["rejected"] == 1
+
+
+def test_a_late_cycle_is_measured_over_its_real_time_not_clamped_as_a_jump():
+    """A host cycle 4 ms late samples the trajectory 8 ms on: the same 1.5 rad/s, not 3 rad/s."""
+    lim = limiter()
+    v, t, sent = 1.5, 0.0, []
+    for _ in range(60):  # accelerate gently to v, on time
+        t += DT
+        sent.append(lim.limit(np.array([0.5 * 25.0 * t * t if t < v / 25.0 else v * t - v * v / 50.0, 0.0])))
+    q_late = sent[-1][0] + v * 2 * DT
+    assert lim.limit(np.array([q_late, 0.0]), dt_s=2 * DT)[0] == pytest.approx(q_late)
+    assert not lim.counts  # no clamp: it is still 1.5 rad/s
+    # the same sample treated as on time would have been a jump to 3 rad/s, clamped
+    lim2 = limiter()
+    for q in sent:
+        lim2.limit(q)
+    assert lim2.limit(np.array([q_late, 0.0]))[0] < q_late - 1e-6 and lim2.counts["acceleration"] == 1

@@ -11,6 +11,7 @@ from app.bus.messages import ArmState, SimEvent
 from app.config.loader import config_dir
 from app.physics.model import BallState
 from app.physics.prediction import plane_crossing
+from app.physics.trajectory import Stop, fly
 from app.sim.stub import PhysicsStub, return_probability
 from app.strategy.planner import Plan, Planner
 from app.strategy.region import CID_MIN, LandingRegion
@@ -75,6 +76,27 @@ def test_a_racket_held_where_the_plan_says_returns_the_ball_to_the_target(cfg, a
     landed = next(e for e in seen if e.kind == "landed")
     assert landed.on_opponent_half
     assert np.hypot(*(np.array(landed.p[:2]) - plan.target_xy)) < 0.02  # the true model is the nominal one here
+
+
+def test_a_racket_reported_only_once_the_ball_is_into_its_face_still_returns_it(cfg, arm):
+    """Arm states come at the servo rate: a fresh one may show the ball already past the face plane."""
+    p_rein = plane_crossing(INCOMING, cfg.physics, cfg.hitting.plane_y_m, 1)
+    plan = Planner(cfg.strategy, cfg.physics, cfg.frames.landing).plan(p_rein, cfg.mode)
+    n, r = plan.racket.normal, cfg.physics.ball.radius_m
+    centre = face_centre(p_rein.p, n, r)
+    ik = arm.solve(centre, n)
+    away = ArmState(t=0.0, q=tuple(arm.q_wait), dq=(0.0,) * 7, drive_states=("x",) * 7)
+
+    def depth(t_flight: float) -> float:  # how far the true ball is into the face held at the hit pose [m]
+        p = fly(INCOMING, cfg.physics, Stop(bounces_allowed=1, until_t=t_flight)).state.p
+        return r - float(n @ (p - centre))
+
+    def state(t, t_serve):  # the hit pose is first reported a frame after the ball is 5 mm into the face
+        late = depth(t - 0.005 - t_serve) > 0.005
+        return ArmState(t=t, q=tuple(ik.q), dq=(0.0,) * 7, drive_states=("x",) * 7) if late else away
+
+    seen = play(stub_for(cfg, arm, [INCOMING]), cfg.sim.rally.serve_pause_s + 2.0, state)
+    assert "robot_hit" in [e.kind for e in seen]
 
 
 def test_a_robot_that_does_not_move_misses_and_loses_the_point(cfg, arm):
