@@ -135,10 +135,25 @@ def _convert_sequence(tp: Any, origin: type, value: Any, path: str, meta: Any) -
     if min_length is not None and len(value) < min_length:
         raise SchemaError(path, f"a list of at least {min_length} values", value)
     bounds = {k: meta.get(k) for k in ("ge", "le", "gt", "lt")}  # lengths apply to this level only
+    if args and args[-1] is Ellipsis and args[0] is float and _all_good_numbers(value, bounds):
+        return tuple(map(float, value)) if origin is tuple else [float(v) for v in value]
     items = [
         _convert(et, v, _join(path, i), bounds) for i, (et, v) in enumerate(zip(element_types, value, strict=True))
     ]
     return tuple(items) if origin is tuple else items
+
+
+def _all_good_numbers(value: list | tuple, bounds: dict[str, Any]) -> bool:
+    """Whether every element is a finite number within bounds: long float lists (a trajectory's
+    knots) are checked at once; on False the element-wise path names the first bad one."""
+    if not all(type(v) is float or type(v) is int for v in value):
+        return False
+    x = np.asarray(value, float)
+    ok = np.isfinite(x)
+    for key, test in (("ge", np.greater_equal), ("le", np.less_equal), ("gt", np.greater), ("lt", np.less)):
+        if bounds.get(key) is not None:
+            ok &= test(x, bounds[key])
+    return bool(ok.all())
 
 
 def _convert_scalar(tp: Any, value: Any, path: str, meta: Any) -> Any:
@@ -201,6 +216,9 @@ def _describe(tp: Any) -> str:
     return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(tp, str(tp))
 
 
+_PLAIN = (float, int, str, bool)
+
+
 def to_plain(value: Any) -> Any:
     """Dataclasses, tuples and numpy values as dicts, lists and Python numbers."""
     if is_dataclass(value) and not isinstance(value, type):
@@ -208,6 +226,8 @@ def to_plain(value: Any) -> Any:
     if isinstance(value, dict):
         return {k: to_plain(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
+        if all(type(v) in _PLAIN for v in value):  # the usual case, e.g. a trajectory's knots
+            return list(value)
         return [to_plain(v) for v in value]
     if isinstance(value, np.ndarray):
         return value.tolist()

@@ -20,6 +20,10 @@ SERVICES: dict[str, tuple[str, str]] = {
 # scheduling priority (nice) of each process: the servo, the stub and the perception chain first;
 # the recorder yields the CPU to them
 NICE = {"sim": 0, "arm": 0, "capture": 0, "tracker": 0, "fsm": 0, "strategy": 0, "recorder": 10}
+# SCHED_FIFO priorities, as the systemd drop-ins give them: the servo loop only. Putting the whole
+# frame-to-setpoint path there (capture, tracker, fsm at 40) starved the strategy engine on two
+# cores: plans came late and 20 rallies returned 70.6 % instead of 97 %.
+REALTIME = {"arm": 50}
 ROBOT = ("arm", "capture", "tracker", "strategy", "fsm", "recorder")  # what runs on the robot
 SIMULATION = ("sim", *ROBOT)  # with the physics stub
 

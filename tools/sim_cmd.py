@@ -25,13 +25,14 @@ from app.record.session import SessionReader
 from app.record.summary import SessionSummary, summarise
 from app.strategy.designation import to_world
 from app.strategy.region import LandingRegion
-from services.registry import NICE, ROBOT
+from services.registry import NICE, REALTIME, ROBOT
 from services.transport import Subscriber, endpoint
 from tools.cli import overlays
 from tools.service_cmd import config_argv
 from tools.supervisor import Supervisor
 
 START_TIMEOUT_S = 60.0
+PROGRESS_EVERY = 50  # returns: a long rally says how far it got
 
 
 def register(sub, common: argparse.ArgumentParser) -> dict:
@@ -71,7 +72,9 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
     if not args.keep_memory:  # a session learns from nothing unless told: its outcome does not depend on earlier runs
         extra.append(f'paths.data_dir="{out_dir / f"sim-{stamp}-data"}"')
     cfg = load_config(overlays(args), [*args.set, *extra])
-    sup = Supervisor([*ROBOT, "sim"], _config_argv(args, extra), log_dir=out_dir / f"sim-{stamp}-logs", nice=NICE)
+    sup = Supervisor(
+        [*ROBOT, "sim"], _config_argv(args, extra), log_dir=out_dir / f"sim-{stamp}-logs", nice=NICE, realtime=REALTIME
+    )
     ctx = zmq.Context()
     sub = Subscriber(
         ctx, [endpoint(e, cfg.bus) for e in cfg.bus.endpoints.values()], ["sys.heartbeat", "sim.event"], 1000
@@ -134,6 +137,8 @@ def _play(sub: Subscriber, sup: Supervisor, args: argparse.Namespace, say, probl
                 return True
             if msg.kind == "rally_end":
                 say(f"rally {msg.rally}: {msg.returns} returns")
+            elif msg.kind == "opponent_return" and msg.returns % PROGRESS_EVERY == 0:
+                say(f"rally {msg.rally}: {msg.returns} returns so far")
     problems.append("the session did not finish in time")
     return False
 
@@ -152,6 +157,11 @@ def _print(r: dict) -> None:
             f"latency frame capture -> arm setpoint: p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms "
             f"({lat['n']} commands)"
         )
+        by = "; ".join(
+            f"{cause} p50 {v['p50']:.2f} ms, p99 {v['p99']:.2f} ms ({v['n']})"
+            for cause, v in r["latency_ms_by_cause"].items()
+        )
+        print(f"  by cause: {by}")
     if r["misses"]:
         print("robot lost points: " + ", ".join(f"{k} x{v}" for k, v in r["misses"].items()))
     print(f"recording {r['recording']}; plot {r['plot']}")

@@ -2,11 +2,14 @@
 
 Each service is `python -m tools.cli service NAME` with the same config arguments. A child
 that exits is restarted after a back-off (doubling from restart_s up to 10 s); SIGINT/SIGTERM
-stop every child with SIGTERM, then SIGKILL after stop_timeout_s.
+stop every child with SIGTERM, then SIGKILL after stop_timeout_s. Children get their nice level
+and, where given and permitted (CAP_SYS_NICE, or root), SCHED_FIFO real-time scheduling as the
+systemd drop-ins give them; a refusal is reported once and the child runs at normal priority.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -30,6 +33,15 @@ class Child:
     started: float = field(default=0.0)
 
 
+def _schedule(nice: int, priority: int) -> None:
+    """In the child before exec: its nice level and real-time priority (kept through exec)."""
+    if nice:
+        os.nice(nice)
+    if priority:
+        with contextlib.suppress(OSError):  # not permitted: the parent sees the normal policy and says so
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+
+
 class Supervisor:
     def __init__(
         self,
@@ -38,9 +50,12 @@ class Supervisor:
         log_dir: Path | None,
         restart_s: float = 1.0,
         nice: dict[str, int] | None = None,
+        realtime: dict[str, int] | None = None,
     ) -> None:
         self.restart_s = restart_s
         self.nice = nice or {}
+        self.realtime = realtime or {}
+        self.notes: list[str] = []  # what poll() has still to report
         self.children: dict[str, Child] = {}
         for name in names:
             argv = [sys.executable, "-m", "tools.cli", "service", name, *config_args]
@@ -56,18 +71,21 @@ class Supervisor:
 
     def _spawn(self, child: Child) -> None:
         out = child.log if child.log is not None else None
-        nice = self.nice.get(child.name, 0)
+        nice, priority = self.nice.get(child.name, 0), self.realtime.get(child.name, 0)
         child.proc = subprocess.Popen(
             child.argv,
             stdout=out,
             stderr=subprocess.STDOUT if out else None,
-            preexec_fn=(lambda: os.nice(nice)) if nice else None,
+            preexec_fn=(lambda: _schedule(nice, priority)) if nice or priority else None,
         )
         child.started = time.monotonic()
+        if priority and os.sched_getscheduler(child.proc.pid) != os.SCHED_FIFO and not child.restarts:
+            self.notes.append(f"{child.name}: real-time scheduling not permitted here, normal priority")
 
     def poll(self) -> list[str]:
         """Restart children that died; returns what happened, one line each."""
-        events, now = [], time.monotonic()
+        events, now = self.notes, time.monotonic()
+        self.notes = []
         for child in self.children.values():
             if child.proc is None:
                 if child.due and now >= child.due:

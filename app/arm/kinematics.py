@@ -16,6 +16,7 @@ import numpy as np
 import pinocchio as pin
 
 from app.frames import Transform
+from app.physics.contact import cross
 from app.schema import param
 
 
@@ -100,7 +101,7 @@ class ArmModel:
         for _ in range(cfg.ik_iterations):
             p, n, J = self._pose_and_jacobian(q)
             e_p = _in_plane_slack(centre - p, n_des, slack_m)
-            e_n = np.cross(n, n_des)  # rotation that turns n onto n_des (small angle)
+            e_n = cross(n, n_des)  # rotation that turns n onto n_des (small angle)
             if np.linalg.norm(e_p) < cfg.ik_tolerance_m and np.linalg.norm(e_n) < cfg.ik_tolerance_m:
                 break
             # the normal only constrains rotations about axes perpendicular to it
@@ -143,6 +144,6 @@ def _in_plane_slack(e_p: np.ndarray, n: np.ndarray, slack_m: float) -> np.ndarra
 def _perpendicular_basis(n: np.ndarray) -> np.ndarray:
     """(2, 3): two unit vectors perpendicular to the unit vector n (and to each other)."""
     helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    a = np.cross(n, helper)
+    a = cross(n, helper)
     a /= np.linalg.norm(a)
-    return np.vstack([a, np.cross(n, a)])
+    return np.vstack([a, cross(n, a)])

@@ -19,8 +19,8 @@ from app.arm.kinematics import ArmModel
 from app.errors import PlanningRefusal
 
 CHECK_SAMPLES = 50  # per segment; the servo's safety layer still clamps what falls between samples
-# follow-through: the racket's speed to zero; the last, a short brake, for a hit near a joint limit
-BRAKE_DURATIONS_S = (0.08, 0.12, 0.16, 0.24, 0.32, 0.05)
+# follow-through: the racket's speed to zero; the last ones, short brakes, for a hit near a joint limit
+BRAKE_DURATIONS_S = (0.08, 0.10, 0.12, 0.16, 0.20, 0.24, 0.32, 0.06, 0.05)
 RECOVERY_DURATIONS_S = (0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.5)
 
 
@@ -144,13 +144,17 @@ def plan_strike(
     centre: np.ndarray,
     normal: np.ndarray,
     velocity: np.ndarray,
+    q_seed: np.ndarray | None = None,
 ) -> Strike:
-    """A stroke from (q0, dq0) at t0 reaching the racket command at t_hit, then the recovery."""
+    """A stroke from (q0, dq0) at t0 reaching the racket command at t_hit, then the recovery.
+
+    The hit pose's IK starts at the waiting posture (the same branch whatever the arm is doing),
+    or at q_seed: a nearby hit pose of the same stroke (a correction), for a few iterations only."""
     if t_hit - t0 <= 0.05:
         raise PlanningRefusal("too_little_time", f"{(t_hit - t0) * 1000:.0f} ms to the hit")
-    ik = arm.solve(centre, normal)  # seeded at the waiting posture: the same IK branch whatever the arm is doing
+    ik = arm.solve(centre, normal, q0=q_seed)
     if not ik.ok and arm.cfg.contact_slack_m > 0.0:
-        ik = arm.solve(centre, normal, slack_m=arm.cfg.contact_slack_m)  # meet the ball off the face centre
+        ik = arm.solve(centre, normal, q0=q_seed, slack_m=arm.cfg.contact_slack_m)  # meet the ball off the face centre
     if not ik.ok:
         raise PlanningRefusal(ik.reason, f"racket pose missed by {ik.position_error_m * 1000:.1f} mm")
     dq_hit = arm.joint_velocity(ik.q, velocity)

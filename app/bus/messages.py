@@ -113,6 +113,7 @@ class ArmCommand(Message):
 
     topic: ClassVar[str] = "arm.command"
     kind: str  # "strike", "recover" or "hold"
+    cause: str = ""  # why it was sent: "plan" (a new return), "correction" (a newer prediction), "recovery"
     t_hit: float = param(ge=0.0)  # hit time [s] (0 when not a strike)
     times: tuple[float, ...] = param(min_length=1)  # knot times [s]
     q: tuple[float, ...]  # knot joint positions [rad], 7 per knot, row-major

@@ -58,6 +58,7 @@ class FsmConfig:
     plan_timeout_s: float = param(gt=0.0, le=5.0)  # no reply this long: let the ball go
     command_lead_s: float = param(ge=0.0, le=0.1)  # a new trajectory starts this far ahead of now
     servo_period_s: float = param(gt=0.0, le=0.1)  # knot spacing of arm commands
+    retry_s: float = param(gt=0.0, le=0.5)  # a stroke not feasible from a prediction: ask again this much later
 
 
 @dataclass
@@ -70,6 +71,8 @@ class Ball:
     request_id: int = 0  # the plan request in flight (0: none)
     requested_t: float = 0.0
     plans: int = 0  # plans requested so far
+    refined: bool = False  # the one refined plan of the stroke was asked for
+    retry_t: float = 0.0  # a stroke found infeasible: ask again from this time on [s]
     reply: PlanReply | None = None
 
 
@@ -94,7 +97,9 @@ class RobotFsm:
         self.trajectory: Strike | None = None  # what the arm was last commanded
         self.arm_state: ArmState | None = None
         self.next_request = 1
-        self.counters: dict[str, int] = {"strikes": 0, "let_go": 0, "corrections": 0, "refused": 0, "other_ball": 0}
+        self.counters: dict[str, int] = {
+            "strikes": 0, "let_go": 0, "corrections": 0, "refused": 0, "other_ball": 0, "retries": 0,
+        }  # fmt: skip
         self._out: list[Message] = []
         self._capture = 0.0
 
@@ -125,13 +130,14 @@ class RobotFsm:
         ball = self.ball
         ball.prediction, ball.seen_t = pred, now
         lead = pred.t_hit - now
-        if self.state == "tracking" and not ball.request_id and lead <= self.cfg.plan_lead_s:
+        if self.state == "tracking" and not ball.request_id and lead <= self.cfg.plan_lead_s and now >= ball.retry_t:
             if lead < self.cfg.min_stroke_s:
                 self._let_go(now, f"too late: {lead * 1000:.0f} ms to the hit")
             else:
                 self._request(now)
         elif self.state == "striking":
-            if ball.plans < 2 and not ball.request_id and self.cfg.replan_lead_s > 0 and lead <= self.cfg.replan_lead_s:
+            if not ball.refined and not ball.request_id and 0 < lead <= self.cfg.replan_lead_s:
+                ball.refined = True
                 self._request(now)
             elif lead > self.cfg.freeze_s:
                 self._correct(pred, now)
@@ -153,10 +159,10 @@ class RobotFsm:
             strike = self._plan_strike(now, reply.t_hit, np.array(reply.p_hit), reply)
         except PlanningRefusal as refusal:
             if self.state == "tracking":
-                self._let_go(now, f"stroke not feasible: {refusal.reason}: {refusal.detail}")
+                self._refused_stroke(now, reply, refusal)
             return self._flush()
         ball.reply = reply
-        self._command(strike, "strike", now)
+        self._command(strike, "strike", now, "plan")
         if self.state == "tracking":
             self.counters["strikes"] += 1
             self._fire("strike", now, f"cid {reply.cid:.3f}, hit in {reply.t_hit - now:.3f} s")
@@ -195,6 +201,19 @@ class RobotFsm:
 
     # -- actions -------------------------------------------------------------------------
 
+    def _refused_stroke(self, now: float, reply: PlanReply, refusal: PlanningRefusal) -> None:
+        """The return's stroke is not feasible from this prediction: while there is time for a
+        stroke after retry_s, ask again then (an early prediction is the least accurate one)."""
+        why = f"stroke not feasible: {refusal.reason}: {refusal.detail}"
+        if reply.t_hit - (now + self.cfg.retry_s) < self.cfg.min_stroke_s:
+            self._let_go(now, why)
+            return
+        self.counters["retries"] += 1
+        self.ball.retry_t = now + self.cfg.retry_s
+        self._out.append(
+            FsmState(t=now, state=self.state, previous=self.state, reason=why + ": retrying", t_capture=self._capture)
+        )
+
     def _let_go(self, now: float, reason: str) -> None:
         self.counters["let_go"] += 1
         self.ball = None
@@ -217,11 +236,13 @@ class RobotFsm:
         q = np.asarray(self.arm_state.q) if self.arm_state is not None else self.arm.q_wait
         return t0, q, np.zeros(7)
 
-    def _plan_strike(self, now: float, t_hit: float, p_hit: np.ndarray, reply: PlanReply) -> Strike:
+    def _plan_strike(
+        self, now: float, t_hit: float, p_hit: np.ndarray, reply: PlanReply, q_seed: np.ndarray | None = None
+    ) -> Strike:
         t0, q0, dq0 = self._start_state(now)
         normal = np.array(reply.racket_normal)
         centre = face_centre(p_hit, normal, self.ball_radius_m)
-        return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, np.array(reply.racket_velocity))
+        return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, np.array(reply.racket_velocity), q_seed)
 
     def _correct(self, pred: BallPrediction, now: float) -> None:
         """Move the stroke's hit to the newest prediction, keeping the planned racket command."""
@@ -233,11 +254,11 @@ class RobotFsm:
         if moved < self.cfg.correction_min_m and abs(pred.t_hit - traj.t_hit) < self.cfg.servo_period_s:
             return
         try:
-            strike = self._plan_strike(now, pred.t_hit, np.array(pred.p_hit), ball.reply)
+            strike = self._plan_strike(now, pred.t_hit, np.array(pred.p_hit), ball.reply, q_seed=traj.q_hit)
         except PlanningRefusal:
             return  # keep the stroke in force: it was feasible, the correction is not
         self.counters["corrections"] += 1
-        self._command(strike, "strike", now)
+        self._command(strike, "strike", now, "correction")
 
     def _recover(self, now: float) -> None:
         t0, q0, dq0 = self._start_state(now)
@@ -245,14 +266,15 @@ class RobotFsm:
             strike = plan_recovery(self.arm, t0, q0, dq0)
         except PlanningRefusal:
             return  # stays where it is; the next arm state tries again
-        self._command(strike, "recover", now)
+        self._command(strike, "recover", now, "recovery")
 
-    def _command(self, strike: Strike, kind: str, now: float) -> None:
+    def _command(self, strike: Strike, kind: str, now: float, cause: str) -> None:
         self.trajectory = strike
         times, q = strike.knots(self.cfg.servo_period_s)
         self._out.append(
             ArmCommand(
                 kind=kind,
+                cause=cause,
                 t_hit=strike.t_hit if kind == "strike" else 0.0,
                 times=tuple(float(t) for t in times),
                 q=tuple(float(v) for v in q.ravel()),

@@ -25,8 +25,8 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 _NEXT, _PREV = [1, 2, 0], [2, 0, 1]
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    # a x b over the last axis; numpy's cross costs ten times more on small arrays
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis: numpy's cross costs ten times more on small arrays."""
     return a[..., _NEXT] * b[..., _PREV] - a[..., _PREV] * b[..., _NEXT]
 
 
@@ -47,13 +47,13 @@ def impact(
     u = v - v_plane
     u_n = _dot(u, n)
     u_t = u - u_n * n
-    v_t = u_t - radius_m * _cross(w, n)
+    v_t = u_t - radius_m * cross(w, n)
     slip = np.linalg.norm(v_t, axis=-1, keepdims=True)
     e = np.reshape(restitution, np.shape(u_n)) if np.ndim(restitution) else restitution
     with np.errstate(divide="ignore", invalid="ignore"):
         alpha = np.where(slip > 0.0, friction * (1.0 + e) * np.abs(u_n) / slip, 0.0)
     alpha = np.minimum(alpha, ROLLING_ALPHA)
     u_out = u_t - alpha * v_t - e * u_n * n
-    w_out = w + 1.5 * alpha / radius_m * _cross(n, v_t)
+    w_out = w + 1.5 * alpha / radius_m * cross(n, v_t)
     approaching = u_n < 0.0
     return np.where(approaching, u_out + v_plane, v), np.where(approaching, w_out, w)

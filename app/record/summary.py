@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.bus.messages import ArmState, Message, PlanReply, SimEvent
+from app.bus.messages import ArmCommand, ArmState, Message, PlanReply, SimEvent
 
 
 @dataclass
@@ -21,11 +21,14 @@ class SessionSummary:
     landing_errors_m: list[float] = field(default_factory=list)  # true landing point to the planned target
     landings: list[tuple[float, float, float, float]] = field(default_factory=list)  # x, y, target x, target y
     latencies_s: list[float] = field(default_factory=list)  # frame capture -> arm setpoint, per command
+    latency_causes: list[str] = field(default_factory=list)  # each command's cause (plan, correction, recovery;
+    # unrecorded: the command itself is not in the recording, e.g. sent before the recorder subscribed)
     misses: dict[str, int] = field(default_factory=dict)  # why the robot lost points
 
     def as_dict(self) -> dict:
         err = np.array(self.landing_errors_m)
         lat = np.array(self.latencies_s) * 1000.0
+        causes = np.array(self.latency_causes)
         return {
             "incoming": self.incoming,
             "returned": self.returned,
@@ -36,28 +39,34 @@ class SessionSummary:
             "points_lost": self.points_lost,
             "rallies": self.rallies,
             "longest_rally": self.longest_rally,
-            "latency_ms": {
-                "p50": float(np.percentile(lat, 50)) if lat.size else None,
-                "p99": float(np.percentile(lat, 99)) if lat.size else None,
-                "n": int(lat.size),
-            },
+            "latency_ms": _percentiles(lat),
+            "latency_ms_by_cause": {c: _percentiles(lat[causes == c]) for c in sorted(set(self.latency_causes))},
             "misses": dict(self.misses),
         }
+
+
+def _percentiles(ms: np.ndarray) -> dict:
+    return {
+        "p50": float(np.percentile(ms, 50)) if ms.size else None,
+        "p99": float(np.percentile(ms, 99)) if ms.size else None,
+        "n": int(ms.size),
+    }
 
 
 def summarise(messages: Iterable[Message]) -> SessionSummary:
     """Walk a session's messages in order; the target of a return is the last plan made for a hit before it."""
     out = SessionSummary()
     plans: list[PlanReply] = []
-    commands: set[int] = set()
+    latencies: dict[int, float] = {}  # command seq -> capture to setpoint [s], from its first arm state
+    causes: dict[int, str] = {}  # command seq -> its cause (recorded before or after the arm's state)
     last_robot_hit = -1.0
     for msg in messages:
         if isinstance(msg, PlanReply) and msg.ok:
             plans = [*plans[-7:], msg]
-        elif isinstance(msg, ArmState) and msg.command_seq and msg.command_seq not in commands:
-            commands.add(msg.command_seq)
-            if msg.command_t_capture > 0:
-                out.latencies_s.append(msg.command_applied_t - msg.command_t_capture)
+        elif isinstance(msg, ArmCommand):
+            causes[msg.seq] = msg.cause
+        elif isinstance(msg, ArmState) and msg.command_seq and msg.command_t_capture > 0:
+            latencies.setdefault(msg.command_seq, msg.command_applied_t - msg.command_t_capture)
         elif isinstance(msg, SimEvent):
             kind = msg.kind
             if kind == "incoming":
@@ -79,4 +88,6 @@ def summarise(messages: Iterable[Message]) -> SessionSummary:
             elif kind == "rally_end":
                 out.rallies += 1
                 out.longest_rally = max(out.longest_rally, msg.returns)
+    out.latencies_s = list(latencies.values())
+    out.latency_causes = [causes.get(seq, "") or "unrecorded" for seq in latencies]
     return out

@@ -23,8 +23,9 @@ def opponent_balls(cfg: Config, arm: ArmModel, rng: np.random.Generator) -> list
         return states
     planner = Planner(cfg.strategy, cfg.physics, cfg.frames.landing)
 
-    def plan_return(p_rein: BallState):
-        plan = planner.plan(BallState(p_rein.t, p_rein.p, p_rein.v, np.zeros(3)), cfg.mode)
+    def plan_return(p_rein: BallState):  # as the strategy service will: with the spin if it plans with the tracker's
+        w = p_rein.w if cfg.strategy.use_spin_estimate else np.zeros(3)
+        plan = planner.plan(BallState(p_rein.t, p_rein.p, p_rein.v, w), cfg.mode)
         return None if isinstance(plan, Refusal) else plan.racket
 
     return reachable_serves(

@@ -87,7 +87,7 @@ def test_a_late_host_cycle_keeps_the_joint_speed_of_the_trajectory(link):
         time.sleep(link.period * (3 if k == 25 else 1))
         now = time.time()
         link.cycle(q0 + v * (now - t0), now)
-        assert wait_for(lambda: link.sampled_at() >= now - 1e-3, 0.05)
+        assert wait_for(lambda now=now: link.sampled_at() >= now - 1e-3, 0.05)
         speeds.append(link.velocities()[0])
     assert not link.limiter.counts
     assert speeds[26] == pytest.approx(0.5, rel=0.25) and speeds[-1] == pytest.approx(0.5, rel=0.25)

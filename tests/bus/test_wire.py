@@ -155,3 +155,17 @@ def test_mutated_messages_are_decoded_or_dropped_never_raised(sample, data):
     else:
         assert isinstance(msg, type(sample))
         assert dec.decode(encode(msg)) == msg
+
+
+def test_a_long_trajectory_with_one_bad_knot_is_dropped_naming_that_knot():
+    """Long number lists are checked at once; a bad element still gets its own precise error."""
+    n = 200
+    good = ArmCommand(kind="strike", t_hit=1.0, times=tuple(0.004 * k for k in range(n)), q=(0.1,) * (7 * n))
+    dec = Decoder()
+    assert dec.decode(encode(good)) == good
+    for bad in (math.nan, True, "x"):
+        body = body_of(good)
+        body["q"][1234] = bad
+        assert dec.decode(frames_of("arm.command", body)) is None
+        assert "q[1234]" in dec.last_error
+    assert dec.dropped["invalid"] == 3

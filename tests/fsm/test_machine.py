@@ -89,6 +89,30 @@ def test_a_refusal_lets_the_ball_go_with_its_reason(cfg, fsm):
     assert transition.state == "waiting" and "net" in transition.reason
 
 
+def test_a_stroke_not_feasible_from_an_early_prediction_is_planned_again_from_a_newer_one(cfg, fsm):
+    t_hit, far = T0 + 0.5, (1.5, -1.2, 0.34)  # the early prediction puts the ball out of the arm's reach
+    fsm.on_prediction(prediction(T0, t_hit, p_hit=far), T0)
+    now = t_hit - cfg.fsm.plan_lead_s + 0.001
+    (request,) = [m for m in fsm.on_prediction(prediction(now, t_hit, p_hit=far), now) if isinstance(m, PlanRequest)]
+    reply = reply_for(cfg, request)
+    (retrying,) = fsm.on_plan(reply, now + 0.01)
+    assert fsm.state == "tracking" and "not feasible" in retrying.reason and "retrying" in retrying.reason
+    soon = now + 0.01 + cfg.fsm.retry_s / 2
+    assert not [m for m in fsm.on_prediction(prediction(soon, t_hit), soon) if isinstance(m, PlanRequest)]
+    later = now + 0.01 + cfg.fsm.retry_s + 0.001
+    (request,) = [m for m in fsm.on_prediction(prediction(later, t_hit), later) if isinstance(m, PlanRequest)]
+    assert states(fsm.on_plan(reply_for(cfg, request), later + 0.01)) == ["striking"]
+    assert fsm.counters["retries"] == 1
+
+
+def test_a_stroke_not_feasible_with_no_time_left_for_another_lets_the_ball_go(cfg, fsm):
+    t_hit, far = T0 + 0.5, (1.5, -1.2, 0.34)
+    now = t_hit - cfg.fsm.min_stroke_s - cfg.fsm.retry_s / 2
+    (request,) = [m for m in fsm.on_prediction(prediction(now, t_hit, p_hit=far), now) if isinstance(m, PlanRequest)]
+    (gone,) = fsm.on_plan(reply_for(cfg, request), now)
+    assert gone.state == "waiting" and "not feasible" in gone.reason
+
+
 def test_a_lost_ball_and_an_unanswered_plan_time_out(cfg, fsm):
     fsm.on_prediction(prediction(T0, T0 + 0.9), T0)
     (lost,) = fsm.tick(T0 + cfg.fsm.lost_timeout_s + 0.01)

@@ -21,10 +21,10 @@ def test_twenty_cooperative_rallies_return_at_least_ninety_percent_and_replay(tm
     assert code == 0, summary.get("problems")
     assert summary["completed"] and summary["rallies"] == 20
     assert summary["incoming"] >= 20
-    # the target is 0.9 (not met yet: see the closing note); this floor catches a broken pipeline
-    assert summary["return_rate"] >= 0.7, summary
-    assert summary["landing_error_mean"] < 0.3
+    assert summary["return_rate"] >= 0.9, summary  # the target (runs here: 97-98 %)
+    assert summary["landing_error_mean"] < 0.2
     assert summary["latency_ms"]["n"] > 0
+    assert set(summary["latency_ms_by_cause"]) <= {"plan", "correction", "recovery", "unrecorded"}
     assert (tmp_path / summary["plot"].split("/")[-1]).is_file()
     assert main(["replay", summary["recording"], "--offline", "--json"]) == 0
     replay = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

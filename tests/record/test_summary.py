@@ -1,0 +1,47 @@
+"""The session summary from a recording's messages: returns, landing errors, latency by cause."""
+
+from __future__ import annotations
+
+import pytest
+
+from app.bus.messages import ArmCommand, ArmState, PlanReply, SimEvent
+from app.record.summary import summarise
+
+
+def event(t: float, kind: str, **kw) -> SimEvent:
+    return SimEvent(t=t, kind=kind, rally=1, returns=kw.pop("returns", 0), ball_id=1, **kw)
+
+
+def command(seq: int, cause: str) -> ArmCommand:
+    return ArmCommand(seq=seq, kind="strike", cause=cause, t_hit=1.0, times=(0.5, 1.0), q=(0.0,) * 14)
+
+
+def arm(seq: int, t_capture: float, applied: float) -> ArmState:
+    return ArmState(
+        t=applied, q=(0.0,) * 7, dq=(0.0,) * 7, drive_states=("x",) * 7,
+        command_seq=seq, command_t_capture=t_capture, command_applied_t=applied,
+    )  # fmt: skip
+
+
+def test_a_session_gives_its_return_rate_landing_error_and_latency_by_cause():
+    messages = [
+        event(0.1, "incoming"),
+        PlanReply(request_id=1, ok=True, p_target=(0.0, 0.8, 0.02), t_hit=1.0),
+        command(1, "plan"),
+        arm(1, t_capture=0.40, applied=0.43),
+        arm(1, t_capture=0.40, applied=0.43),  # the same command in force: counted once
+        arm(2, t_capture=0.60, applied=0.605),  # the recorder may get the arm's state before the command
+        command(2, "correction"),
+        event(1.0, "robot_hit"),
+        event(1.6, "landed", p=(0.3, 0.8, 0.02), on_opponent_half=True),
+        event(2.0, "incoming"),
+        event(2.9, "robot_miss", detail="the ball passed the robot"),
+        event(3.2, "rally_end", returns=1),
+    ]
+    s = summarise(messages).as_dict()
+    assert s["incoming"] == 2 and s["returned"] == 1 and s["return_rate"] == 0.5
+    assert s["landing_error_mean"] == pytest.approx(0.3)
+    assert s["points_lost"] == 1 and s["misses"] == {"the ball passed the robot": 1} and s["longest_rally"] == 1
+    assert s["latency_ms"]["n"] == 2
+    by = s["latency_ms_by_cause"]
+    assert by["plan"]["p50"] == pytest.approx(30.0) and by["correction"]["p50"] == pytest.approx(5.0)
