@@ -25,13 +25,13 @@ Setup = Callable[[Config], Callable[[], object]]
 @dataclass(frozen=True)
 class Case:
     name: str
-    setup: Setup
-    target_s: float | None = None  # the median the issue asks for, shown beside the figure
+    setup: Setup | None  # None: a case of figures only (measured elsewhere, e.g. across processes)
+    target_s: float | None = None  # the median (or, for a figures-only case, the p99) the issue asks for
     figures: Callable[[Config], dict] | None = None  # accuracy figures reported with the case
 
 
 def all_cases() -> list[Case]:
-    from tools import bench_arm, bench_perception, bench_physics, bench_strategy, bench_tracking
+    from tools import bench_arm, bench_perception, bench_physics, bench_strategy, bench_system, bench_tracking
 
     return [
         *bench_physics.CASES,
@@ -39,6 +39,7 @@ def all_cases() -> list[Case]:
         *bench_perception.CASES,
         *bench_tracking.CASES,
         *bench_arm.CASES,
+        *bench_system.CASES,
     ]
 
 
@@ -91,14 +92,19 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
     cases = [c for c in all_cases() if not args.case or any(c.name.startswith(p) for p in args.case)]
     results: dict[str, dict] = {}
     for case in cases:
-        res = measure(case.setup(cfg), args.runs, args.budget)
-        results[case.name] = {"median_s": res.median_s, "p90_s": res.p90_s, "runs": res.runs}
-        target = f"  (target median {case.target_s * 1e3:g} ms)" if case.target_s else ""
-        print(
-            f"{case.name:<28} median {res.median_s * 1e3:9.4f} ms  p90 {res.p90_s * 1e3:9.4f} ms"
-            f"  runs {res.runs:6d}{target}",
-            flush=True,
-        )
+        if case.setup is None:
+            results[case.name] = {}
+            target = f"  (target p99 {case.target_s * 1e3:g} ms)" if case.target_s else ""
+            print(f"{case.name:<28} figures only{target}", flush=True)
+        else:
+            res = measure(case.setup(cfg), args.runs, args.budget)
+            results[case.name] = {"median_s": res.median_s, "p90_s": res.p90_s, "runs": res.runs}
+            target = f"  (target median {case.target_s * 1e3:g} ms)" if case.target_s else ""
+            print(
+                f"{case.name:<28} median {res.median_s * 1e3:9.4f} ms  p90 {res.p90_s * 1e3:9.4f} ms"
+                f"  runs {res.runs:6d}{target}",
+                flush=True,
+            )
         if case.figures is not None:
             results[case.name]["figures"] = case.figures(cfg)
             print(f"{'':<28} {json.dumps(results[case.name]['figures'])}", flush=True)

@@ -13,6 +13,8 @@ Arrays broadcast over leading axes: v, w, n, v_plane of shape (3,) or (N, 3).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 ROLLING_ALPHA = 0.4  # slip stops when 5/2 alpha = 1 for a thin spherical shell
@@ -44,6 +46,8 @@ def impact(
     `restitution` is e at this impact (callers look it up from the normal speed). A ball that
     does not approach the plane (u . n >= 0) comes back unchanged: there is no impact.
     """
+    if np.ndim(v) == 1 and np.ndim(n) == 1 and np.ndim(v_plane) == 1:
+        return _impact_one(v, w, n, v_plane, float(restitution), friction, radius_m)
     u = v - v_plane
     u_n = _dot(u, n)
     u_t = u - u_n * n
@@ -57,3 +61,30 @@ def impact(
     w_out = w + 1.5 * alpha / radius_m * cross(n, v_t)
     approaching = u_n < 0.0
     return np.where(approaching, u_out + v_plane, v), np.where(approaching, w_out, w)
+
+
+def _impact_one(v, w, n, v_plane, e: float, friction: float, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """impact() for one ball: the same equations in plain floats instead of array masks (the
+    planner's root finding calls it thousands of times a second: several times faster this way)."""
+    nx, ny, nz = map(float, n)
+    ux, uy, uz = (float(a) - float(b) for a, b in zip(v, v_plane, strict=True))
+    u_n = ux * nx + uy * ny + uz * nz
+    if u_n >= 0.0:
+        return v, w
+    wx, wy, wz = map(float, w)
+    # v_T = u_t - r (w x n)
+    tx = ux - u_n * nx - radius_m * (wy * nz - wz * ny)
+    ty = uy - u_n * ny - radius_m * (wz * nx - wx * nz)
+    tz = uz - u_n * nz - radius_m * (wx * ny - wy * nx)
+    slip = math.sqrt(tx * tx + ty * ty + tz * tz)
+    alpha = min(friction * (1.0 + e) * -u_n / slip, ROLLING_ALPHA) if slip > 0.0 else 0.0
+    k = 1.5 * alpha / radius_m  # w' = w + k (n x v_T)
+    v_out = np.array(
+        [
+            ux - u_n * nx - alpha * tx - e * u_n * nx,
+            uy - u_n * ny - alpha * ty - e * u_n * ny,
+            uz - u_n * nz - alpha * tz - e * u_n * nz,
+        ]
+    )
+    w_out = np.array([wx + k * (ny * tz - nz * ty), wy + k * (nz * tx - nx * tz), wz + k * (nx * ty - ny * tx)])
+    return v_out + v_plane, w_out

@@ -60,8 +60,8 @@ def solve_racket(
     """Racket normal and velocity (along the normal) that turn (v_in, w_in) into v_out.
 
     Starts from the frictionless answer (the impulse is along n, so n is along v_out - v_in)
-    and solves the full model with scipy's hybrid Powell method. From a `guess` (the answer for
-    a nearly equal problem) a few Newton-Broyden steps usually suffice, so they are tried first.
+    and solves the full model by Newton-Broyden steps (a few suffice, more so from a `guess`: the
+    answer for a nearly equal problem), falling back to scipy's hybrid Powell method.
     Raises PlanningRefusal when no racket motion produces v_out.
     """
     dv = v_out - v_in
@@ -85,10 +85,8 @@ def solve_racket(
     def residual(x: np.ndarray) -> np.ndarray:
         return hit(v_in, w_in, command(x), params, ball)[0] - v_out
 
-    x = np.array([0.0, 0.0, s0])
-    if guess is not None:
-        x = _newton_broyden(residual, x, tol_mps)
-    if x is None or guess is None:
+    x = _newton_broyden(residual, np.array([0.0, 0.0, s0]), tol_mps)
+    if x is None:
         x = root(residual, np.array([0.0, 0.0, s0]), method="hybr", options={"xtol": 1e-13}).x
     cmd = command(x)
     miss = float(np.linalg.norm(residual(x)))

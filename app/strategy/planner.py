@@ -139,12 +139,13 @@ class Planner:
                 else {"net_clearance_m": mode.net_clearance_m}
             )
             w_out, dv = np.zeros(3), np.zeros(3)
+            sol, racket = None, None  # each round starts from the last one's answers
             estimate, q = (
                 Estimate(np.zeros(2), 0.0, 0),
                 query(p_rein.p, p_rein.v, p_rein.w, target_xy, dv, self.cfg.learning),
             )
             for rounds in range(CORRECTION_ROUNDS + 1):
-                settled = self._settle_spin(p_rein, target_xy, free, w_out, dv)
+                settled = self._settle_spin(p_rein, target_xy, free, w_out, dv, sol, racket)
                 if settled is None:
                     return Refusal("no_solution", "the outgoing spin and the racket did not settle")
                 sol, racket, w_out = settled
@@ -174,9 +175,9 @@ class Planner:
             residual_xy=np.asarray(observed_xy, float) - expected,
         )
 
-    def _settle_spin(self, p_rein: BallState, target_xy, free: dict, w_out: np.ndarray, dv: np.ndarray):
-        """The nominal solution, R_h for V_out + dv, and the outgoing spin, at their fixed point."""
-        sol, racket = None, None
+    def _settle_spin(self, p_rein: BallState, target_xy, free: dict, w_out: np.ndarray, dv: np.ndarray, sol, racket):
+        """The nominal solution, R_h for V_out + dv, and the outgoing spin, at their fixed point
+        (from sol and racket: a previous round's, or None)."""
         for _ in range(SPIN_ITERATIONS):
             sol = solve_return(p_rein.p, target_xy, self.physics, w_out=w_out, warm=sol, **free)
             racket = solve_racket(

@@ -78,3 +78,17 @@ def test_impact_is_vectorised_over_balls(cfg):
     for i in range(2):
         one = bounce(v[i], w[i], cfg.physics.table, cfg.physics.ball)
         assert both[0][i] == pytest.approx(one[0]) and both[1][i] == pytest.approx(one[1])
+
+
+def test_one_ball_and_a_batch_of_balls_follow_the_same_equations():
+    """The single-ball path (plain floats, for the planner) against the array path, racket-like
+    planes at any angle and speed, sliding and rolling, approaching or not."""
+    rng = np.random.default_rng(4)
+    n = rng.normal(size=(500, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    v, w, v_plane = rng.normal(0, 5, (500, 3)), rng.normal(0, 150, (500, 3)), rng.normal(0, 2, (500, 3))
+    e = rng.uniform(0.6, 0.95, 500)
+    batch = impact(v, w, n, v_plane, e, 0.25, 0.02)
+    for i in range(500):
+        one = impact(v[i], w[i], n[i], v_plane[i], e[i], 0.25, 0.02)
+        assert one[0] == pytest.approx(batch[0][i], abs=1e-12) and one[1] == pytest.approx(batch[1][i], abs=1e-9)

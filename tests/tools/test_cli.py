@@ -41,3 +41,9 @@ def test_bench_json_last_line_has_machine_and_cases(capsys):
     for case in last["cases"].values():
         assert case["runs"] >= 3
         assert 0 < case["median_s"] <= case["p90_s"]
+
+
+def test_the_fsm_correction_case_times_a_real_correction(capsys):
+    assert main(["bench", "--case", "system.fsm_correction", "--runs", "3", "--budget", "0", "--json"]) == 0
+    case = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["cases"]["system.fsm_correction"]
+    assert case["runs"] >= 3 and 0 < case["median_s"] < 1.0

@@ -1,0 +1,70 @@
+"""Benchmark cases of the whole system: the fsm's share of the frame-to-setpoint path, and the
+latency across the processes measured by a short `ttbot sim` (capture time of the frame to the
+arm service's receipt of the command it led to, by cause)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable
+
+import numpy as np
+
+from app.arm.kinematics import ArmModel
+from app.bus.messages import BallPrediction
+from app.bus.wire import encode
+from app.config import Config, config_dir
+from app.fsm.machine import RobotFsm
+from app.strategy.planner import Planner
+from app.strategy.requests import answer
+from tools.bench import Case
+
+SIM_RALLIES = 5
+
+
+def _correction(cfg: Config) -> Callable[[], object]:
+    """One hit-point correction: a newer prediction in, the encoded arm.command out."""
+    arm = ArmModel(cfg.arm, cfg.frames.shoulder, config_dir())
+    fsm = RobotFsm(cfg.fsm, arm, cfg.mode.name, cfg.physics.ball.radius_m)
+    t_hit, p_hit, v_in = 10.6, np.array([0.36, cfg.hitting.plane_y_m, 0.34]), np.array([0.3, -4.5, 1.2])
+
+    def pred(t: float, dz: float) -> BallPrediction:
+        p = p_hit + np.array([0.0, 0.0, dz])
+        return BallPrediction(
+            t=t, ball_id=1, t_hit=t_hit, p_hit=tuple(p), v_in=tuple(v_in), w_in=(0.0,) * 3, covariance=(0.0,) * 36
+        )  # fmt: skip
+
+    planner = Planner(cfg.strategy, cfg.physics, cfg.frames.landing)
+    now = t_hit - cfg.fsm.plan_lead_s + 0.001
+    fsm.on_prediction(pred(10.0, 0.0), 10.0)
+    (request,) = fsm.on_prediction(pred(now, 0.0), now)
+    fsm.on_plan(answer(planner, request, cfg.mode, cfg.strategy.use_spin_estimate)[0], now + 0.01)
+    assert fsm.state == "striking"
+    k = iter(range(10**9))
+
+    def one() -> object:
+        i = next(k)
+        out = fsm.on_prediction(pred(now + 0.02, 0.015 * (1 if i % 2 else -1)), now + 0.02)  # moves 3 cm each time
+        return [encode(m) for m in out]
+
+    assert one(), "a 3 cm move of the hit point must send a corrected stroke"
+    return one
+
+
+def _latency_figures(cfg: Config) -> dict:
+    """A short `ttbot sim` on this machine: its latency summary (the processes' own clocks)."""
+    with tempfile.TemporaryDirectory() as out:
+        argv = [sys.executable, "-m", "tools.cli", "sim", "--rallies", str(SIM_RALLIES), "--json", "--out", out]
+        run = subprocess.run(argv, capture_output=True, text=True, timeout=900)
+        if run.returncode != 0:
+            return {"failed": run.stderr.strip().splitlines()[-1:] or run.stdout.strip().splitlines()[-1:]}
+        summary = json.loads(run.stdout.strip().splitlines()[-1])
+    return {"rallies": SIM_RALLIES, "latency_ms": summary["latency_ms"], "by_cause": summary["latency_ms_by_cause"]}
+
+
+CASES = [
+    Case("system.fsm_correction", _correction),
+    Case("system.latency", None, target_s=5e-3, figures=_latency_figures),  # p99 target, across processes
+]
