@@ -26,11 +26,23 @@ RECOVERY_DURATIONS_S = (0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.5)
 
 @dataclass(frozen=True)
 class Quintic:
-    """q(t) = sum c_k (t - t0)^k on [t0, t1], one column per joint."""
+    """q(t) = sum c_k (t - t0)^k on [t0, t1], one column per joint; with `ends`, joint j's
+    polynomial ends at ends[j] <= t1 (at rest: zero velocity and acceleration there) and holds."""
 
     t0: float
     t1: float
     c: np.ndarray  # (6, 7)
+    ends: np.ndarray | None = None  # (7,) per-joint end times [s]; None: every joint ends at t1
+
+    @staticmethod
+    def to_rest(t0: float, durations: np.ndarray, q0: np.ndarray, dq0: np.ndarray, q1: np.ndarray) -> Quintic:
+        """Each joint from (q0, dq0, 0) at t0 to rest at q1 in its own duration."""
+        zero = np.zeros(len(q0))
+        cols = [
+            Quintic.between(t0, t0 + d, q0[j : j + 1], dq0[j : j + 1], zero[:1], q1[j : j + 1], zero[:1], zero[:1]).c
+            for j, d in enumerate(durations)
+        ]
+        return Quintic(t0, t0 + float(np.max(durations)), np.hstack(cols), t0 + np.asarray(durations, float))
 
     @staticmethod
     def between(t0, t1, q0, dq0, ddq0, q1, dq1, ddq1) -> Quintic:
@@ -50,11 +62,14 @@ class Quintic:
 
     def at(self, t: np.ndarray | float, order: int = 0) -> np.ndarray:
         """Position (order 0), velocity (1) or acceleration (2) at time(s) t [s]."""
-        tau = np.clip(np.asarray(t, float) - self.t0, 0.0, self.t1 - self.t0)[..., None]
         powers = np.arange(6)
         coef = np.array([np.prod(np.arange(k - order + 1, k + 1)) if k >= order else 0 for k in powers], float)
         expo = np.clip(powers - order, 0, None)
-        return (coef * tau**expo) @ self.c
+        if self.ends is None:
+            tau = np.clip(np.asarray(t, float) - self.t0, 0.0, self.t1 - self.t0)[..., None]
+            return (coef * tau**expo) @ self.c
+        tau = np.clip(np.asarray(t, float)[..., None] - self.t0, 0.0, self.ends - self.t0)  # (..., 7)
+        return ((coef[:, None] * tau[..., None, :] ** expo[:, None]) * self.c).sum(axis=-2)  # at rest past its end
 
 
 @dataclass(frozen=True)
@@ -101,6 +116,39 @@ def _first_within_limits(arm: ArmModel, make, durations, what: str) -> Quintic:
         except PlanningRefusal as refusal:
             last = refusal
     raise PlanningRefusal(f"{what}_limits", str(last))
+
+
+def _follow_through(arm: ArmModel, t_hit: float, q_hit: np.ndarray, dq_hit: np.ndarray) -> Quintic:
+    """Each joint brakes from its hit velocity to rest over the first of BRAKE_DURATIONS_S that
+    keeps it within its limits (a joint near the end of its range brakes harder than the rest)."""
+    durations = np.array([_brake_duration(arm, j, float(q_hit[j]), float(dq_hit[j])) for j in range(len(q_hit))])
+    return Quintic.to_rest(t_hit, durations, q_hit, dq_hit, q_hit + 0.5 * durations * dq_hit)
+
+
+def _brake_shape() -> tuple[float, float, float, float]:
+    """A brake from (q0, v0) to rest over d, ending 0.5 d v0 on, is q0 + v0 d p(t / d) with one
+    quintic p (p(0) = 0, p'(0) = 1, p(1) = 1/2, at rest at 1): min p, max p, max |p'|, max |p''|."""
+    zero, s = np.zeros(1), np.linspace(0.0, 1.0, 1001)
+    shape = Quintic.between(0.0, 1.0, zero, np.ones(1), zero, np.full(1, 0.5), zero, zero)
+    p, dp, ddp = shape.at(s)[:, 0], shape.at(s, 1)[:, 0], shape.at(s, 2)[:, 0]
+    return float(p.min()), float(p.max()), float(np.abs(dp).max()), float(np.abs(ddp).max())
+
+
+BRAKE_SHAPE = _brake_shape()
+
+
+def _brake_duration(arm: ArmModel, j: int, q0: float, v0: float) -> float:
+    p_min, p_max, dp_max, ddp_max = BRAKE_SHAPE
+    for d in BRAKE_DURATIONS_S:
+        reach = sorted((q0 + v0 * d * p_min, q0 + v0 * d * p_max))
+        if (
+            reach[0] >= arm.q_min[j] - 1e-9
+            and reach[1] <= arm.q_max[j] + 1e-9
+            and abs(v0) * dp_max <= arm.dq_max[j] + 1e-9
+            and abs(v0) / d * ddp_max <= arm.ddq_max[j] + 1e-9
+        ):
+            return d
+    raise PlanningRefusal("follow_through_limits", f"joint {j + 1} cannot brake from {v0:.2f} rad/s within its limits")
 
 
 def _check(arm: ArmModel, seg: Quintic, what: str) -> None:
@@ -163,12 +211,7 @@ def plan_strike(
     zero = np.zeros(7)
     stroke = Quintic.between(t0, t_hit, q0, dq0, zero, ik.q, dq_hit, zero)
     _check(arm, stroke, "stroke")
-    brake = _first_within_limits(
-        arm,
-        lambda d: Quintic.between(t_hit, t_hit + d, ik.q, dq_hit, zero, ik.q + 0.5 * d * dq_hit, zero, zero),
-        BRAKE_DURATIONS_S,
-        "follow_through",
-    )
+    brake = _follow_through(arm, t_hit, ik.q, dq_hit)
     q_rest = brake.at(brake.t1)
     recovery = _first_within_limits(
         arm,

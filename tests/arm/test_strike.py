@@ -75,3 +75,21 @@ def test_a_stroke_too_hard_for_the_drives_is_refused(arm, monkeypatch):
     with pytest.raises(PlanningRefusal) as err:
         plan_strike(arm, 0.0, arm.q_wait, np.zeros(7), 0.35, CENTRE, NORMAL, 1.5 * NORMAL)
     assert err.value.reason == "acceleration_limit"
+
+
+def test_a_joint_hitting_near_the_end_of_its_range_brakes_harder_than_the_others(arm):
+    from app.arm.strike import BRAKE_DURATIONS_S, Quintic, _follow_through
+
+    q_hit, dq_hit = arm.q_wait.copy(), np.full(7, 0.5)
+    q_hit[3], dq_hit[3] = arm.q_max[3] - 0.09, 3.0  # 0.08 s of braking at 3 rad/s would take it 0.12 rad
+    brake = _follow_through(arm, 1.0, q_hit, dq_hit)
+    assert brake.ends[3] - 1.0 < BRAKE_DURATIONS_S[0] and brake.ends[0] - 1.0 == pytest.approx(BRAKE_DURATIONS_S[0])
+    t = np.linspace(1.0, brake.t1 + 0.05, 400)
+    q, dq, ddq = brake.at(t), brake.at(t, 1), brake.at(t, 2)
+    assert np.all(q <= arm.q_max + 1e-9) and np.all(q >= arm.q_min - 1e-9)
+    assert np.all(np.abs(ddq) <= arm.ddq_max + 1e-6)
+    assert brake.at(1.0) == pytest.approx(q_hit) and brake.at(1.0, 1) == pytest.approx(dq_hit)
+    assert np.abs(dq[-1]).max() < 1e-9  # every joint at rest at the end, and holding
+    one = Quintic.to_rest(1.0, np.full(7, 0.1), q_hit, dq_hit, q_hit + 0.05 * dq_hit)  # equal durations
+    common = Quintic.between(1.0, 1.1, q_hit, dq_hit, np.zeros(7), q_hit + 0.05 * dq_hit, np.zeros(7), np.zeros(7))
+    assert one.at(t) == pytest.approx(common.at(t)) and one.at(t, 2) == pytest.approx(common.at(t, 2))
