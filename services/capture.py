@@ -1,9 +1,11 @@
 """`ttbot service capture`: frames of every configured camera -> detection -> triangulation -> ball.observation.
 
 In simulation (camera source "sim") each sim.truth is a camera trigger: every camera renders
-the true ball (app/perception/render.py) and the real detector runs on the frame. Live
-cameras are read by a timer at their frame rate. A frame's capture time (`t_capture`) is
-when the frame is handed over, the start of the latency measured to the arm's setpoint.
+the true ball (app/perception/render.py) and the real detector runs on the frame; its capture
+time (`t_capture`, the start of the latency measured to the arm's setpoint) is the trigger's.
+A capture that falls behind skips to the newest trigger (`latest_only`, counted as superseded),
+as a camera with a one-frame buffer drops frames: the pipeline never works on old frames.
+Live cameras are read by a timer at their frame rate; `t_capture` is when a frame is handed over.
 """
 
 from __future__ import annotations
@@ -66,6 +68,8 @@ class CaptureNode(Node):
         self.pixels = {n: PixelTrack() for n in names}
         self.count = {"frames": 0, "detections": 0, "observations": 0, "rejected": 0, "missing_frames": 0}
 
+    latest_only = frozenset({"sim.truth"})
+
     def inputs(self) -> dict[str, tuple[str, ...]]:
         return {"sim": ("sim.truth",)} if self.simulated else {}
 
@@ -76,7 +80,7 @@ class CaptureNode(Node):
         for name, source in self.sources.items():
             source.show(msg.t, np.array(msg.p), np.array(msg.v))
             frames[name] = source.read()
-        return self._observe(msg.t, frames, time.time())
+        return self._observe(msg.t, frames, msg.t)
 
     def on_tick(self, now: float) -> list[Message]:
         frames = {}

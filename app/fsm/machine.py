@@ -98,7 +98,7 @@ class RobotFsm:
         self.arm_state: ArmState | None = None
         self.next_request = 1
         self.counters: dict[str, int] = {
-            "strikes": 0, "let_go": 0, "corrections": 0, "refused": 0, "other_ball": 0, "retries": 0,
+            "strikes": 0, "let_go": 0, "corrections": 0, "refused": 0, "other_ball": 0, "retries": 0, "too_late": 0,
         }  # fmt: skip
         self._out: list[Message] = []
         self._capture = 0.0
@@ -121,7 +121,8 @@ class RobotFsm:
         self._capture = pred.t_capture
         if self.state in ("waiting", "recovery"):
             if pred.t_hit - now < self.cfg.min_stroke_s:
-                return self._flush()  # too late to play this one: not worth a transition
+                self.counters["too_late"] += 1  # too late to play this one: counted, not worth a transition
+                return self._flush()
             self.ball = Ball(pred.ball_id, pred, now)
             self._fire("ball_seen", now, f"ball {pred.ball_id} crosses the hitting plane in {pred.t_hit - now:.3f} s")
         elif self.ball is None or pred.ball_id != self.ball.ball_id:

@@ -126,7 +126,7 @@ def test_a_lost_ball_and_an_unanswered_plan_time_out(cfg, fsm):
 
 def test_a_ball_too_close_to_the_hit_is_not_played(cfg, fsm):
     assert fsm.on_prediction(prediction(T0, T0 + cfg.fsm.min_stroke_s / 2), T0) == []
-    assert fsm.state == "waiting"
+    assert fsm.state == "waiting" and fsm.counters["too_late"] == 1
 
 
 def test_an_arm_fault_stops_play_until_the_arm_is_healthy(cfg, fsm, arm):

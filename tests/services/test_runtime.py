@@ -88,3 +88,52 @@ def test_a_service_drops_and_counts_malformed_messages_and_stops_on_sigterm(cfg,
         pub.close()
         sub.close()
         ctx.term()
+
+
+def test_a_burst_of_latest_only_messages_is_handled_newest_only_and_the_rest_counted(cfg, tmp_path):
+    """A capture process that fell behind renders the newest camera trigger, not a backlog."""
+    from dataclasses import replace
+
+    from app.bus.messages import SimTruth
+    from services.runtime import Node, Service
+
+    class Newest(Node):
+        name = "capture"
+        latest_only = frozenset({"sim.truth"})
+
+        def __init__(self) -> None:
+            self.seen: list[float] = []
+
+        def inputs(self):
+            return {"sim": ("sim.truth",)}
+
+        def on_message(self, msg, now):
+            self.seen.append(msg.t)
+            return []
+
+    c = replace(cfg, bus=replace(cfg.bus, runtime_dir=str(tmp_path)))
+    node = Newest()
+    service = Service(node, c)
+    pub = Publisher(service.ctx, endpoint(c.bus.endpoints["sim"], c.bus), "sim", 100)
+    try:
+        truth = [
+            SimTruth(t=1.0 + 0.005 * k, ball_id=1, p=(0.0, 0.0, 0.3), v=(0.0,) * 3, w=(0.0,) * 3) for k in range(6)
+        ]
+        deadline = time.monotonic() + 5.0
+        while not node.seen and time.monotonic() < deadline:  # the subscription takes a moment to join
+            pub.publish(truth[0])
+            if service.subs[0].socket.poll(50):
+                service._on_sub(service.subs[0])
+        node.seen.clear()
+        before = service.superseded
+        for msg in truth[1:]:
+            pub.publish(msg)
+        time.sleep(0.2)  # all five wait in the queue, as behind a stalled process
+        service._on_sub(service.subs[0])
+        assert node.seen == [truth[-1].t] and service.superseded - before == 4
+    finally:
+        pub.close()
+        for sub in service.subs:
+            sub.close()
+        service.pub.close()
+        service.ctx.term()
