@@ -11,7 +11,6 @@ dropped (counted). With `can.simulated` the CiA 402 drives run on the virtual bu
 from __future__ import annotations
 
 import logging
-import time
 
 from app.arm.kinematics import ArmModel
 from app.arm.knots import Trajectory
@@ -54,7 +53,7 @@ class ArmNode(Node):
             self.count["stale_commands"] += 1
             return []
         self.count["commands"] += 1
-        self.next = Trajectory(msg, time.time())
+        self.next = Trajectory(msg)
         return []
 
     def on_tick(self, now: float) -> list[Message]:
@@ -62,6 +61,7 @@ class ArmNode(Node):
         t_set = now + self.tick_period_s
         if self.next is not None and (self.current is None or t_set >= self.next.times[0]):
             self.current, self.next = self.next, None
+            self.current.applied_t = now  # this cycle's setpoint is the new command's: the latency's end
         fault = self.link.check(now)
         if fault:
             if self.count["faults"] == 0:

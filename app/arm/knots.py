@@ -10,11 +10,11 @@ from app.bus.messages import ArmCommand
 class Trajectory:
     """An arm.command's knots, one servo period apart, so linear interpolation is exact at the knots."""
 
-    def __init__(self, cmd: ArmCommand, applied_t: float) -> None:
+    def __init__(self, cmd: ArmCommand) -> None:
         self.cmd = cmd
         self.times = np.asarray(cmd.times, float)  # [s]
         self.q = np.asarray(cmd.q, float).reshape(-1, 7)  # [rad]
-        self.applied_t = applied_t  # when it became the servo's setpoint source [s]
+        self.applied_t = 0.0  # when it became the servo's setpoint source [s] (0: not yet)
 
     def at(self, t: float) -> np.ndarray:
         """The setpoint [rad] at time t [s]: the first knot before, the last knot after."""

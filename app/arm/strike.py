@@ -151,16 +151,17 @@ def _brake_duration(arm: ArmModel, j: int, q0: float, v0: float) -> float:
     raise PlanningRefusal("follow_through_limits", f"joint {j + 1} cannot brake from {v0:.2f} rad/s within its limits")
 
 
-def _check(arm: ArmModel, seg: Quintic, what: str) -> None:
+def _check(arm: ArmModel, seg: Quintic, what: str, share: float = 1.0) -> None:
+    """The segment within the joint range and within `share` of the speed and acceleration limits."""
     t = np.linspace(seg.t0, seg.t1, CHECK_SAMPLES)
     q, dq, ddq = seg.at(t, 0), seg.at(t, 1), seg.at(t, 2)
     if np.any(q < arm.q_min - 1e-9) or np.any(q > arm.q_max + 1e-9):
         raise PlanningRefusal("joint_limits", f"the {what} leaves the joint range")
-    if np.any(np.abs(dq) > arm.dq_max + 1e-9):
+    if np.any(np.abs(dq) > share * arm.dq_max + 1e-9):
         raise PlanningRefusal(
             "velocity_limit", f"the {what} needs {np.max(np.abs(dq) / arm.dq_max):.2f}x the joint speed"
         )
-    if np.any(np.abs(ddq) > arm.ddq_max + 1e-9):
+    if np.any(np.abs(ddq) > share * arm.ddq_max + 1e-9):
         raise PlanningRefusal(
             "acceleration_limit", f"the {what} needs {np.max(np.abs(ddq) / arm.ddq_max):.2f}x the joint acceleration"
         )
@@ -193,11 +194,13 @@ def plan_strike(
     normal: np.ndarray,
     velocity: np.ndarray,
     q_seed: np.ndarray | None = None,
+    limit_share: float = 1.0,
 ) -> Strike:
     """A stroke from (q0, dq0) at t0 reaching the racket command at t_hit, then the recovery.
 
     The hit pose's IK starts at the waiting posture (the same branch whatever the arm is doing),
-    or at q_seed: a nearby hit pose of the same stroke (a correction), for a few iterations only."""
+    or at q_seed: a nearby hit pose of the same stroke (a correction), for a few iterations only.
+    The stroke keeps within limit_share of the joints' speed and acceleration limits."""
     if t_hit - t0 <= 0.05:
         raise PlanningRefusal("too_little_time", f"{(t_hit - t0) * 1000:.0f} ms to the hit")
     ik = arm.solve(centre, normal, q0=q_seed)
@@ -210,7 +213,7 @@ def plan_strike(
         raise PlanningRefusal("velocity_limit", "the racket speed at the hit exceeds the joints' speed")
     zero = np.zeros(7)
     stroke = Quintic.between(t0, t_hit, q0, dq0, zero, ik.q, dq_hit, zero)
-    _check(arm, stroke, "stroke")
+    _check(arm, stroke, "stroke", limit_share)
     brake = _follow_through(arm, t_hit, ik.q, dq_hit)
     q_rest = brake.at(brake.t1)
     recovery = _first_within_limits(

@@ -59,6 +59,7 @@ class FsmConfig:
     command_lead_s: float = param(ge=0.0, le=0.1)  # a new trajectory starts this far ahead of now
     servo_period_s: float = param(gt=0.0, le=0.1)  # knot spacing of arm commands
     retry_s: float = param(gt=0.0, le=0.5)  # a stroke not feasible from a prediction: ask again this much later
+    change_limit_share: float = param(gt=0.0, le=1.0)  # a change of a stroke in progress: this share of the limits
 
 
 @dataclass
@@ -240,10 +241,14 @@ class RobotFsm:
     def _plan_strike(
         self, now: float, t_hit: float, p_hit: np.ndarray, reply: PlanReply, q_seed: np.ndarray | None = None
     ) -> Strike:
+        """The stroke for the reply's racket command at p_hit; a change of a stroke in progress
+        keeps within change_limit_share of the joint limits (the servo must follow it at once)."""
         t0, q0, dq0 = self._start_state(now)
         normal = np.array(reply.racket_normal)
         centre = face_centre(p_hit, normal, self.ball_radius_m)
-        return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, np.array(reply.racket_velocity), q_seed)
+        share = self.cfg.change_limit_share if self.state == "striking" else 1.0
+        v = np.array(reply.racket_velocity)
+        return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, v, q_seed, share)
 
     def _correct(self, pred: BallPrediction, now: float) -> None:
         """Move the stroke's hit to the newest prediction, keeping the planned racket command."""

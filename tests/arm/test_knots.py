@@ -10,7 +10,7 @@ from app.bus.messages import ArmCommand
 
 def test_the_setpoint_interpolates_between_knots_and_holds_outside():
     q = np.arange(21, dtype=float).reshape(3, 7)
-    traj = Trajectory(ArmCommand(kind="strike", t_hit=1.004, times=(1.0, 1.004, 1.008), q=tuple(q.ravel())), 0.9)
+    traj = Trajectory(ArmCommand(kind="strike", t_hit=1.004, times=(1.0, 1.004, 1.008), q=tuple(q.ravel())))
     assert np.allclose(traj.at(1.004), q[1])
     assert np.allclose(traj.at(1.002), 0.5 * (q[0] + q[1]))
     assert np.allclose(traj.at(0.5), q[0]) and np.allclose(traj.at(2.0), q[2])
