@@ -30,7 +30,6 @@ from app.bus.messages import ArmState, Message, SimEvent, SimTruth
 from app.errors import PlanningRefusal
 from app.frames import Transform
 from app.physics.model import BallState, PhysicsParams
-from app.physics.prediction import plane_crossing
 from app.physics.racket import RacketCommand, hit
 from app.physics.trajectory import Stop, fly
 from app.schema import param
@@ -51,6 +50,7 @@ class OpponentConfig:
     reachable_pool: int = param(ge=1, le=10_000)  # such balls found at start-up
     reach_margin_m: float = param(ge=0.0, le=0.2)  # ... reachable with the hit point this far off in x and z
     reach_speed_margin: float = param(ge=1.0, le=2.0)  # ... and with the racket this much faster
+    reach_bounce_lead_s: float = param(ge=0.0, le=1.0)  # ... bouncing this long before the hitting plane at least
 
 
 @dataclass(frozen=True)
@@ -279,13 +279,18 @@ def reachable_serves(
     plane the arm can strike with a margin: a return is planned (`plan_return(p_rein)` gives a
     RacketCommand or None) and a stroke from the waiting posture lead_s before the hit is within
     the arm's limits for the hit point and for it moved by reach_margin_m in x or z, with the
-    racket reach_speed_margin faster (the tracker's error and the learned correction need room)."""
+    racket reach_speed_margin faster (the tracker's error and the learned correction need room),
+    and the ball bounces at least reach_bounce_lead_s before it crosses (a ball bouncing just in
+    front of the racket leaves no time to correct the stroke for its bounce)."""
     m = cfg.reach_margin_m
     offsets = [np.zeros(3), *(np.array(d) for d in ([m, 0, 0], [-m, 0, 0], [0, 0, m], [0, 0, -m]) if m > 0.0)]
     found: list[BallState] = []
     for state in states:
-        crossing = plane_crossing(state, physics, plane_y, bounces_allowed)
-        racket = plan_return(crossing) if crossing is not None else None
+        flight = fly(state, physics, Stop(plane_y=plane_y, bounces_allowed=bounces_allowed))
+        if flight.end != "plane" or any(flight.state.t - b.t < cfg.reach_bounce_lead_s for b in flight.bounces):
+            continue
+        crossing = flight.state
+        racket = plan_return(crossing)
         if racket is None:
             continue
         centre = face_centre(crossing.p, racket.normal, physics.ball.radius_m)
