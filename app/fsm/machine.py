@@ -59,6 +59,7 @@ class FsmConfig:
     command_lead_s: float = param(ge=0.0, le=0.1)  # a new trajectory starts this far ahead of now
     servo_period_s: float = param(gt=0.0, le=0.1)  # knot spacing of arm commands
     retry_s: float = param(gt=0.0, le=0.5)  # a stroke not feasible from a prediction: ask again this much later
+    stroke_limit_share: float = param(gt=0.0, le=1.0)  # a stroke keeps within this share of the speed/accel limits
     change_limit_share: float = param(gt=0.0, le=1.0)  # a change of a stroke in progress: this share of the limits
 
 
@@ -241,12 +242,14 @@ class RobotFsm:
     def _plan_strike(
         self, now: float, t_hit: float, p_hit: np.ndarray, reply: PlanReply, q_seed: np.ndarray | None = None
     ) -> Strike:
-        """The stroke for the reply's racket command at p_hit; a change of a stroke in progress
-        keeps within change_limit_share of the joint limits (the servo must follow it at once)."""
+        """The stroke for the reply's racket command at p_hit, within stroke_limit_share of the
+        joints' speed and acceleration limits (the servo's one-cycle lag and timer jitter need room;
+        at the limit the safety layer clamps and the arm falls behind), a change of a stroke in
+        progress within change_limit_share (the servo must follow it at once)."""
         t0, q0, dq0 = self._start_state(now)
         normal = np.array(reply.racket_normal)
         centre = face_centre(p_hit, normal, self.ball_radius_m)
-        share = self.cfg.change_limit_share if self.state == "striking" else 1.0
+        share = self.cfg.change_limit_share if self.state == "striking" else self.cfg.stroke_limit_share
         v = np.array(reply.racket_velocity)
         return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, v, q_seed, share)
 

@@ -37,4 +37,5 @@ def opponent_balls(cfg: Config, arm: ArmModel, rng: np.random.Generator) -> list
         arm,
         cfg.fsm.min_stroke_s,  # stricter than the fsm's plan lead: a margin for the tracker's error
         cfg.sim.opponent,
+        cfg.fsm.stroke_limit_share,
     )

@@ -274,12 +274,14 @@ def reachable_serves(
     arm: ArmModel,
     lead_s: float,
     cfg: OpponentConfig,
+    limit_share: float = 1.0,
 ) -> list[BallState]:
     """The first `cfg.reachable_pool` of `states` (in their order) whose crossing of the hitting
     plane the arm can strike with a margin: a return is planned (`plan_return(p_rein)` gives a
     RacketCommand or None) and a stroke from the waiting posture lead_s before the hit is within
     the arm's limits for the hit point and for it moved by reach_margin_m in x or z, with the
     racket reach_speed_margin faster (the tracker's error and the learned correction need room),
+    within limit_share of the joints' speed and acceleration limits (the fsm's own margin),
     and the ball bounces at least reach_bounce_lead_s before it crosses (a ball bouncing just in
     front of the racket leaves no time to correct the stroke for its bounce)."""
     m = cfg.reach_margin_m
@@ -297,9 +299,8 @@ def reachable_serves(
         try:
             for offset, speed in itertools.product(offsets, {1.0, cfg.reach_speed_margin}):
                 v = speed * racket.velocity
-                plan_strike(
-                    arm, crossing.t - lead_s, arm.q_wait, np.zeros(7), crossing.t, centre + offset, racket.normal, v
-                )
+                t0, c = crossing.t - lead_s, centre + offset
+                plan_strike(arm, t0, arm.q_wait, np.zeros(7), crossing.t, c, racket.normal, v, limit_share=limit_share)
         except PlanningRefusal:
             continue
         found.append(state)
