@@ -12,6 +12,7 @@ counted, never the end of the process. `Harness` runs a Node without sockets, fo
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import os
@@ -138,6 +139,30 @@ def sd_notify(state: str) -> bool:
     return True
 
 
+class GcWatch:
+    """The garbage collector's pauses (gc.callbacks), for the heartbeat's counters: a full
+    collection over a big heap can stop a loop for tens of milliseconds."""
+
+    LONG_MS = 5.0
+
+    def __init__(self) -> None:
+        self.t0 = 0.0
+        self.max_us = 0
+        self.long = 0
+        gc.callbacks.append(self._on_gc)
+
+    def _on_gc(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self.t0 = time.perf_counter()
+            return
+        us = int((time.perf_counter() - self.t0) * 1e6)
+        self.max_us = max(self.max_us, us)
+        self.long += us > self.LONG_MS * 1000
+
+    def close(self) -> None:
+        gc.callbacks.remove(self._on_gc)
+
+
 class Service:
     """One Node on real sockets in one loop."""
 
@@ -160,6 +185,7 @@ class Service:
         self.errors: Counter[str] = Counter()
         self.superseded = 0  # latest_only messages skipped for a newer one
         self.loop = Loop()
+        self.gc = GcWatch()
         self.state = "starting"
         self.started = time.time()
 
@@ -253,6 +279,7 @@ class Service:
         decoders = [s.decoder for s in self.subs] + [self.request_decoder]
         out["received"] = sum(d.decoded for d in decoders)
         out["superseded"] = self.superseded
+        out["gc_max_us"], out["gc_pauses_over_5ms"] = self.gc.max_us, self.gc.long
         for d in decoders:
             for reason, n in d.dropped.items():
                 out[f"dropped_{reason}"] = out.get(f"dropped_{reason}", 0) + n
@@ -288,6 +315,10 @@ class Service:
         self.loop.every(self.cfg.bus.heartbeat_period_s, self.heartbeat)
         try:
             self._handle("start", lambda: self.node.start(time.time()))
+            # what start-up built (models, the CAN stack, tables) lives as long as the process: out of
+            # the collector's way, so its full collections stay short (and the loop's pauses with them)
+            gc.collect()
+            gc.freeze()
             self.state = "running"
             self.heartbeat()
             sd_notify("READY=1")
@@ -304,6 +335,7 @@ class Service:
                     sock.close(linger=0)
             self.pub.close()
             self.loop.close()
+            self.gc.close()
             self.ctx.term()
 
 
