@@ -244,14 +244,21 @@ class RobotFsm:
     ) -> Strike:
         """The stroke for the reply's racket command at p_hit, within stroke_limit_share of the
         joints' speed and acceleration limits (the servo's one-cycle lag and timer jitter need room;
-        at the limit the safety layer clamps and the arm falls behind), a change of a stroke in
-        progress within change_limit_share (the servo must follow it at once)."""
+        at the limit the safety layer clamps and the arm falls behind) or, failing that, at the
+        limits; a change of a stroke in progress within change_limit_share (the servo must follow
+        it at once, and the stroke in force stays if the change does not fit)."""
         t0, q0, dq0 = self._start_state(now)
         normal = np.array(reply.racket_normal)
         centre = face_centre(p_hit, normal, self.ball_radius_m)
-        share = self.cfg.change_limit_share if self.state == "striking" else self.cfg.stroke_limit_share
         v = np.array(reply.racket_velocity)
-        return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, v, q_seed, share)
+        if self.state == "striking":
+            return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, v, q_seed, self.cfg.change_limit_share)
+        try:
+            return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, v, q_seed, self.cfg.stroke_limit_share)
+        except PlanningRefusal as refusal:
+            if refusal.reason not in ("velocity_limit", "acceleration_limit"):
+                raise
+            return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, v, q_seed)  # at the limits: still a chance
 
     def _correct(self, pred: BallPrediction, now: float) -> None:
         """Move the stroke's hit to the newest prediction, keeping the planned racket command."""
