@@ -282,14 +282,20 @@ def reachable_serves(
     the arm's limits for the hit point and for it moved by reach_margin_m in x or z, with the
     racket reach_speed_margin faster (the tracker's error and the learned correction need room),
     within limit_share of the joints' speed and acceleration limits (the fsm's own margin),
-    and the ball bounces at least reach_bounce_lead_s before it crosses (a ball bouncing just in
+    and the ball bounces on the robot's half (a ball that does not is the opponent's fault, and
+    ends the rally), at least reach_bounce_lead_s before it crosses (a ball bouncing just in
     front of the racket leaves no time to correct the stroke for its bounce)."""
     m = cfg.reach_margin_m
     offsets = [np.zeros(3), *(np.array(d) for d in ([m, 0, 0], [-m, 0, 0], [0, 0, m], [0, 0, -m]) if m > 0.0)]
     found: list[BallState] = []
     for state in states:
         flight = fly(state, physics, Stop(plane_y=plane_y, bounces_allowed=bounces_allowed))
-        if flight.end != "plane" or any(flight.state.t - b.t < cfg.reach_bounce_lead_s for b in flight.bounces):
+        legal = any(b.p[1] < 0.0 for b in flight.bounces)  # it bounces on the robot's half first
+        if (
+            flight.end != "plane"
+            or not legal
+            or any(flight.state.t - b.t < cfg.reach_bounce_lead_s for b in flight.bounces)
+        ):
             continue
         crossing = flight.state
         racket = plan_return(crossing)
