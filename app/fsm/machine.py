@@ -99,9 +99,8 @@ class RobotFsm:
         self.trajectory: Strike | None = None  # what the arm was last commanded
         self.arm_state: ArmState | None = None
         self.next_request = 1
-        self.counters: dict[str, int] = {
-            "strikes": 0, "let_go": 0, "corrections": 0, "refused": 0, "other_ball": 0, "retries": 0, "too_late": 0,
-        }  # fmt: skip
+        names = ("strikes", "let_go", "corrections", "refused", "other_ball", "retries", "too_late", "late_refinements")
+        self.counters: dict[str, int] = dict.fromkeys(names, 0)
         self._out: list[Message] = []
         self._capture = 0.0
 
@@ -157,6 +156,9 @@ class RobotFsm:
             self.counters["refused"] += 1
             if self.state == "tracking":
                 self._let_go(now, f"no return: {reply.reason}")
+            return self._flush()
+        if self.state == "striking" and reply.t_hit - (now + self.cfg.command_lead_s) < self.cfg.freeze_s:
+            self.counters["late_refinements"] += 1  # the refined plan came too late: the stroke stays
             return self._flush()
         try:
             strike = self._plan_strike(now, reply.t_hit, np.array(reply.p_hit), reply)

@@ -113,6 +113,20 @@ def test_a_stroke_not_feasible_with_no_time_left_for_another_lets_the_ball_go(cf
     assert gone.state == "waiting" and "not feasible" in gone.reason
 
 
+def test_a_refined_plan_that_comes_inside_the_freeze_does_not_change_the_stroke(cfg, fsm):
+    t_hit = T0 + 0.6
+    fsm.on_prediction(prediction(T0, t_hit), T0)
+    now = t_hit - cfg.fsm.plan_lead_s + 0.001
+    (request,) = [m for m in fsm.on_prediction(prediction(now, t_hit), now) if isinstance(m, PlanRequest)]
+    fsm.on_plan(reply_for(cfg, request), now + 0.01)
+    stroke = fsm.trajectory
+    now = t_hit - cfg.fsm.replan_lead_s + 0.001
+    (refine,) = [m for m in fsm.on_prediction(prediction(now, t_hit), now) if isinstance(m, PlanRequest)]
+    late = t_hit - cfg.fsm.freeze_s + 0.001  # the answer comes after the freeze began
+    assert [m for m in fsm.on_plan(reply_for(cfg, refine), late) if isinstance(m, ArmCommand)] == []
+    assert fsm.trajectory is stroke and fsm.counters["late_refinements"] == 1
+
+
 def test_a_lost_ball_and_an_unanswered_plan_time_out(cfg, fsm):
     fsm.on_prediction(prediction(T0, T0 + 0.9), T0)
     (lost,) = fsm.tick(T0 + cfg.fsm.lost_timeout_s + 0.01)
