@@ -12,6 +12,15 @@ from collections import Counter
 
 import numpy as np
 
+MAX_GAP_PERIODS = 4.0  # a longer gap between servo cycles counts as this many periods
+
+
+def cycle_time(elapsed_s: float, period_s: float) -> float:
+    """The time a servo cycle stands for [s]: the real time since the last one, within half a
+    period and MAX_GAP_PERIODS periods (a long silence is not one big step). The limiter and the
+    simulated drives both measure a cycle so."""
+    return min(max(elapsed_s, 0.5 * period_s), MAX_GAP_PERIODS * period_s)
+
 
 class SafetyLimiter:
     """Clamps a stream of joint setpoints [rad] sent every dt [s]."""

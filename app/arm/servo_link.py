@@ -25,10 +25,9 @@ import numpy as np
 from canopen.profiles.p402 import BaseNode402
 
 from app.arm.kinematics import ArmModel
-from app.arm.safety import SafetyLimiter
+from app.arm.safety import SafetyLimiter, cycle_time
 from app.arm.sim_drives import (
     CSP_MODE,
-    MAX_SYNC_GAP,
     DriveSimConfig,
     SimulatedDrive,
     refresh_pdo_maps,
@@ -226,10 +225,10 @@ class ServoLink:
     def cycle(self, q_cmd: np.ndarray, now: float) -> np.ndarray | None:
         """One servo cycle at host time now [s] after take_sync: the setpoint, then the SYNC that
         applies it. The limiter measures the setpoints' motion over the real time since the last
-        cycle (within MAX_SYNC_GAP periods): the drives run for that time too (sim_drives)."""
+        cycle (safety.cycle_time): the drives run for that time too (sim_drives)."""
         dt = self.period if self._last_cycle is None else now - self._last_cycle
         self._last_cycle = now
-        q = self.send(q_cmd, min(max(dt, 0.5 * self.period), MAX_SYNC_GAP * self.period))
+        q = self.send(q_cmd, cycle_time(dt, self.period))
         if q is not None:
             self.network.sync.transmit()
         return q

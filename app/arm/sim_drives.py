@@ -16,6 +16,8 @@ from pathlib import Path
 
 import canopen
 
+from app.arm.safety import cycle_time
+
 # CiA 402 state machine as data: (state, controlword command) -> next state, transition numbers
 # from the standard. Commands are decoded from the controlword bits below.
 TRANSITIONS = {
@@ -55,9 +57,6 @@ def command_of(controlword: int) -> str:
         return "quick_stop"
     low = controlword & 0x0F
     return {0x06: "shutdown", 0x07: "switch_on", 0x0F: "enable"}.get(low, "none")
-
-
-MAX_SYNC_GAP = 4.0  # periods: a longer gap between SYNCs moves the motor as if it were this long
 
 
 @dataclass(frozen=True)
@@ -135,7 +134,7 @@ class SimulatedDrive:
             self._apply_controlword(rpdo["Controlword"].raw)
         # the motor runs for the time since the last SYNC, not the nominal period: a host's late
         # cycle must not look like a speed-up (bounded, so a long silence is not one big jump)
-        dt = min(max(timestamp - self._last_sync, 0.5 * self.period), MAX_SYNC_GAP * self.period)
+        dt = cycle_time(timestamp - self._last_sync, self.period)
         if self._last_sync == 0.0:
             dt = self.period
         self._last_sync = timestamp

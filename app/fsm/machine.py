@@ -253,14 +253,15 @@ class RobotFsm:
         normal = np.array(reply.racket_normal)
         centre = face_centre(p_hit, normal, self.ball_radius_m)
         v = np.array(reply.racket_velocity)
-        if self.state == "striking":
-            return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, v, q_seed, self.cfg.change_limit_share)
-        try:
-            return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, v, q_seed, self.cfg.stroke_limit_share)
-        except PlanningRefusal as refusal:
-            if refusal.reason not in ("velocity_limit", "acceleration_limit"):
-                raise
-            return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, v, q_seed)  # at the limits: still a chance
+        c = self.cfg
+        shares = (c.change_limit_share,) if self.state == "striking" else (c.stroke_limit_share, 1.0)
+        for share in shares[:-1]:
+            try:
+                return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, v, q_seed, share)
+            except PlanningRefusal as refusal:
+                if refusal.reason not in ("velocity_limit", "acceleration_limit"):
+                    raise
+        return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, v, q_seed, shares[-1])  # at the limits
 
     def _correct(self, pred: BallPrediction, now: float) -> None:
         """Move the stroke's hit to the newest prediction, keeping the planned racket command."""
