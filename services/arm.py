@@ -4,8 +4,12 @@ Each cycle it samples the trajectory in force one period ahead, sends it through
 limiter to the drives followed by the SYNC that applies it (the cycle owns the SYNC, so each
 drive takes exactly one setpoint per SYNC however the host's timer jitters), watches them, and
 publishes arm.state with the measured joints. A new arm.command takes over at its first knot
-time (it starts on the old one's path). Commands whose knots are already over are stale and
-dropped (counted). With `can.simulated` the CiA 402 drives run on the virtual bus in-process.
+time (it starts on the old one's path; what the servo had corrected fades out). Commands whose
+knots are already over are stale and dropped (counted). With `servo_correction.enabled` each
+newer ball.prediction moves the strike in force from the next cycle on
+(app/arm/servo_correction.py), counted by outcome; arm.state carries the capture time of the
+latest correction and when it reached the setpoint. With `can.simulated` the CiA 402 drives run
+on the virtual bus in-process.
 """
 
 from __future__ import annotations
@@ -14,8 +18,9 @@ import logging
 
 from app.arm.kinematics import ArmModel
 from app.arm.knots import Trajectory
+from app.arm.servo_correction import CorrectedStroke
 from app.arm.servo_link import ServoLink
-from app.bus.messages import ArmCommand, ArmState, Message
+from app.bus.messages import ArmCommand, ArmState, BallPrediction, Message
 from app.config import Config
 from app.config.loader import config_dir
 from services.runtime import Node
@@ -30,12 +35,20 @@ class ArmNode(Node):
         self.arm = ArmModel(cfg.arm, cfg.frames.shoulder, config_dir())
         self.link = ServoLink(cfg.can, self.arm, config_dir())
         self.tick_period_s = 1.0 / cfg.can.servo_rate_hz
-        self.current: Trajectory | None = None
+        self.correction = cfg.servo_correction
+        self.current: CorrectedStroke | None = None
         self.next: Trajectory | None = None
+        self.prediction: BallPrediction | None = None  # the newest one
         self.hold = self.arm.q_wait  # the setpoint while no trajectory is in force
-        self.count = {"cycles": 0, "commands": 0, "stale_commands": 0, "faults": 0}
+        self.count = {"cycles": 0, "commands": 0, "stale_commands": 0, "faults": 0, "corrections": 0}
+        self.corrected: float | None = None  # capture time of a correction not yet in a sent setpoint
+        self.last_correction = (0.0, 0.0)  # (capture time, when it reached the setpoint) [s]
+
+    latest_only = frozenset({"ball.prediction"})
 
     def inputs(self) -> dict[str, tuple[str, ...]]:
+        if self.correction.enabled:
+            return {"fsm": ("arm.command",), "tracker": ("ball.prediction",)}
         return {"fsm": ("arm.command",)}
 
     def start(self, now: float) -> list[Message]:
@@ -47,6 +60,11 @@ class ArmNode(Node):
         return []
 
     def on_message(self, msg: Message, now: float) -> list[Message]:
+        if isinstance(msg, BallPrediction):
+            self.prediction = msg
+            if self.correction.enabled and self.current is not None and self.current.strike:
+                self._correct(msg, now)
+            return []
         if not isinstance(msg, ArmCommand):
             return []
         if msg.times[-1] < now:
@@ -60,8 +78,7 @@ class ArmNode(Node):
         self.count["cycles"] += 1
         t_set = now + self.tick_period_s
         if self.next is not None and (self.current is None or t_set >= self.next.times[0]):
-            self.current, self.next = self.next, None
-            self.current.applied_t = now  # this cycle's setpoint is the new command's: the latency's end
+            self._take_over(now, t_set)
         fault = self.link.check(now)
         if fault:
             if self.count["faults"] == 0:
@@ -69,6 +86,8 @@ class ArmNode(Node):
             self.count["faults"] = 1
         else:
             self.link.cycle(self.current.at(t_set) if self.current is not None else self.hold, now)
+            if self.corrected is not None:  # this setpoint is the first with the correction: its latency ends
+                self.last_correction, self.corrected = (self.corrected, now), None
         cur = self.current
         return [
             ArmState(
@@ -77,12 +96,31 @@ class ArmNode(Node):
                 dq=tuple(float(v) for v in self.link.velocities()),
                 drive_states=tuple(self.link.states()),
                 fault=fault,
-                command_seq=cur.cmd.seq if cur else 0,
-                command_t_capture=cur.cmd.t_capture if cur else 0.0,
+                command_seq=cur.traj.cmd.seq if cur else 0,
+                command_t_capture=cur.traj.cmd.t_capture if cur else 0.0,
                 command_applied_t=cur.applied_t if cur else 0.0,
-                t_capture=cur.cmd.t_capture if cur else 0.0,
+                correction_t_capture=self.last_correction[0],
+                correction_applied_t=self.last_correction[1],
+                t_capture=cur.traj.cmd.t_capture if cur else 0.0,
             )
         ]
+
+    def _take_over(self, now: float, t_set: float) -> None:
+        """The next command becomes the setpoint source, from the setpoints in force without a jump."""
+        stroke = CorrectedStroke(self.next, self.arm, self.correction, self.tick_period_s)
+        if self.correction.enabled and self.current is not None:
+            stroke.carry_over(self.current, t_set)
+        if self.correction.enabled and self.prediction is not None and stroke.strike:
+            stroke.correct(self.prediction, now)  # the newest prediction may be newer than the command's
+        self.current, self.next = stroke, None
+        stroke.traj.applied_t = now  # this cycle's setpoint is the new command's: the latency's end
+
+    def _correct(self, pred: BallPrediction, now: float) -> None:
+        why_not = self.current.correct(pred, now)
+        key = f"corrections_{why_not}" if why_not else "corrections"
+        self.count[key] = self.count.get(key, 0) + 1
+        if not why_not:
+            self.corrected = pred.t_capture
 
     def counters(self) -> dict[str, int]:
         return dict(self.count)

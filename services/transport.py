@@ -64,7 +64,7 @@ class Publisher:
     def publish(self, msg: Message) -> bool:
         """Send without blocking; False (and a counted drop) if the socket would block."""
         self._seq[msg.topic] += 1
-        frames = encode(stamp(msg, self._seq[msg.topic], self.source))
+        frames = encode(stamp(msg, self._seq[msg.topic], self.source, time.time()))
         try:
             self.socket.send_multipart(frames, flags=zmq.NOBLOCK)
         except zmq.Again:

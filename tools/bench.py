@@ -31,7 +31,15 @@ class Case:
 
 
 def all_cases() -> list[Case]:
-    from tools import bench_arm, bench_perception, bench_physics, bench_strategy, bench_system, bench_tracking
+    from tools import (
+        bench_arm,
+        bench_bus,
+        bench_perception,
+        bench_physics,
+        bench_strategy,
+        bench_system,
+        bench_tracking,
+    )
 
     return [
         *bench_physics.CASES,
@@ -39,6 +47,7 @@ def all_cases() -> list[Case]:
         *bench_perception.CASES,
         *bench_tracking.CASES,
         *bench_arm.CASES,
+        *bench_bus.CASES,
         *bench_system.CASES,
     ]
 

@@ -1,4 +1,4 @@
-"""Benchmark cases of the arm: inverse kinematics and strike planning."""
+"""Benchmark cases of the arm: inverse kinematics, strike planning, the servo's correction and cycle."""
 
 from __future__ import annotations
 
@@ -11,7 +11,10 @@ from dataclasses import replace
 import numpy as np
 
 from app.arm.kinematics import ArmModel
-from app.arm.strike import plan_strike
+from app.arm.knots import Trajectory
+from app.arm.servo_correction import CorrectedStroke
+from app.arm.strike import face_centre, plan_strike
+from app.bus.messages import ArmCommand, BallPrediction
 from app.config import Config, config_dir
 from app.errors import PlanningRefusal
 from tools.bench import Case
@@ -45,6 +48,30 @@ def _plan(cfg: Config) -> Callable[[], object]:
             return plan_strike(arm, 0.0, arm.q_wait, np.zeros(7), 0.4, c, n, 1.5 * n)
         except PlanningRefusal as refusal:  # a refusal is an answer too: its time counts
             return refusal
+
+    return one
+
+
+def _servo_correction(cfg: Config) -> Callable[[], object]:
+    """One newer prediction moving the strike in force (the arm service's share of the fastest path)."""
+    arm, targets = _targets(cfg)
+    ball, n = targets[0]
+    period = 1.0 / cfg.can.servo_rate_hz
+    strike = plan_strike(arm, 0.0, arm.q_wait, np.zeros(7), 0.4, face_centre(ball, n, 0.02), n, 1.5 * n)
+    times, q = strike.knots(period)
+    cmd = ArmCommand(kind="strike", t_hit=0.4, ball_id=1, p_hit=tuple(ball), times=tuple(times), q=tuple(q.ravel()))
+    stroke = CorrectedStroke(Trajectory(cmd), arm, cfg.servo_correction, period)
+    k = itertools.count()
+
+    def one() -> object:
+        i = next(k)
+        p = ball + np.array([0.0, 0.0, 0.01 if i % 2 else -0.01])
+        pred = BallPrediction(
+            t=0.2, ball_id=1, t_hit=0.4, p_hit=tuple(p), v_in=(0.0, -5.0, 0.0), w_in=(0.0,) * 3, covariance=(0.0,) * 36
+        )  # fmt: skip
+        why_not = stroke.correct(pred, 0.2)
+        assert why_not == "", why_not
+        return stroke.at(0.2 + period)
 
     return one
 
@@ -97,5 +124,6 @@ def _servo_figures(cfg: Config, seconds: float = 2.0) -> dict:
 CASES = [
     Case("arm.ik", _ik, target_s=2e-3),
     Case("arm.plan", _plan, target_s=2e-3),
+    Case("arm.servo_correction", _servo_correction),
     Case("arm.servo_cycle", _servo_cycle, figures=_servo_figures),  # last: its bus keeps running
 ]

@@ -105,7 +105,7 @@ class ArmModel:
             if np.linalg.norm(e_p) < cfg.ik_tolerance_m and np.linalg.norm(e_n) < cfg.ik_tolerance_m:
                 break
             # the normal only constrains rotations about axes perpendicular to it
-            basis = _perpendicular_basis(n)
+            basis = perpendicular_basis(n)
             task = np.vstack([J[:3], basis @ J[3:]])
             err = np.concatenate([e_p, basis @ e_n])
             gram = task @ task.T
@@ -127,7 +127,7 @@ class ArmModel:
         """Least-norm joint velocities [rad/s] moving the racket at v_racket [m/s] without turning
         its face normal (the spin about the normal is free)."""
         _, n, J = self._pose_and_jacobian(q)
-        task = np.vstack([J[:3], _perpendicular_basis(n) @ J[3:]])
+        task = np.vstack([J[:3], perpendicular_basis(n) @ J[3:]])
         return np.linalg.pinv(task) @ np.concatenate([v_racket, np.zeros(2)])
 
 
@@ -141,7 +141,7 @@ def _in_plane_slack(e_p: np.ndarray, n: np.ndarray, slack_m: float) -> np.ndarra
     return along + (in_plane * (1.0 - slack_m / size) if size > slack_m else 0.0)
 
 
-def _perpendicular_basis(n: np.ndarray) -> np.ndarray:
+def perpendicular_basis(n: np.ndarray) -> np.ndarray:
     """(2, 3): two unit vectors perpendicular to the unit vector n (and to each other)."""
     helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     a = cross(n, helper)

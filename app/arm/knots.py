@@ -23,3 +23,7 @@ class Trajectory:
             return self.q[-1].copy()
         s = min(max((t - self.times[k]) / (self.times[k + 1] - self.times[k]), 0.0), 1.0)
         return self.q[k] + s * (self.q[k + 1] - self.q[k])
+
+    def sample(self, t: np.ndarray) -> np.ndarray:
+        """Setpoints (n, 7) [rad] at times t (n,) [s], as at() gives them one by one."""
+        return np.column_stack([np.interp(t, self.times, self.q[:, j]) for j in range(self.q.shape[1])])

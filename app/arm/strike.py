@@ -22,6 +22,15 @@ CHECK_SAMPLES = 50  # per segment; the servo's safety layer still clamps what fa
 # follow-through: the racket's speed to zero; the last ones, short brakes, for a hit near a joint limit
 BRAKE_DURATIONS_S = (0.08, 0.10, 0.12, 0.16, 0.20, 0.24, 0.32, 0.06, 0.05)
 RECOVERY_DURATIONS_S = (0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.5)
+_POWERS = np.arange(6)
+# d^order/dt^order of t^k = k!/(k-order)! t^(k-order): the factors and exponents, per order
+_DERIVATIVE = [
+    (
+        np.array([np.prod(np.arange(k - order + 1, k + 1)) if k >= order else 0 for k in _POWERS], float),
+        np.clip(_POWERS - order, 0, None),
+    )
+    for order in range(3)
+]
 
 
 @dataclass(frozen=True)
@@ -62,9 +71,7 @@ class Quintic:
 
     def at(self, t: np.ndarray | float, order: int = 0) -> np.ndarray:
         """Position (order 0), velocity (1) or acceleration (2) at time(s) t [s]."""
-        powers = np.arange(6)
-        coef = np.array([np.prod(np.arange(k - order + 1, k + 1)) if k >= order else 0 for k in powers], float)
-        expo = np.clip(powers - order, 0, None)
+        coef, expo = _DERIVATIVE[order]
         if self.ends is None:
             tau = np.clip(np.asarray(t, float) - self.t0, 0.0, self.t1 - self.t0)[..., None]
             return (coef * tau**expo) @ self.c

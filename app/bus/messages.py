@@ -1,7 +1,7 @@
 """The messages on the bus, one frozen dataclass per topic (../shared/architecture.md).
 
 Every message carries its topic (a class attribute), a sequence number and source stamped by
-the publisher, and `t_capture`: the capture time [s] of the camera frame (or other sensor
+the publisher with its send time `t_sent`, and `t_capture`: the capture time [s] of the camera frame (or other sensor
 sample) it derives from, so latency is measured end to end. Times are seconds on the
 publishing host's monotonic-since-epoch clock (time.time()); vectors are world frame, SI.
 """
@@ -26,6 +26,7 @@ class Message:
     seq: int = param(0, ge=0)  # per-topic sequence number of the publisher
     src: str = ""  # name of the publishing service
     t_capture: float = param(0.0, ge=0.0)  # capture time of the source data [s]
+    t_sent: float = param(0.0, ge=0.0)  # when the publisher sent it [s] (the latency's stages)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -115,6 +116,8 @@ class ArmCommand(Message):
     kind: str  # "strike", "recover" or "hold"
     cause: str = ""  # why it was sent: "plan" (a new return), "correction" (a newer prediction), "recovery"
     t_hit: float = param(ge=0.0)  # hit time [s] (0 when not a strike)
+    ball_id: int = param(0, ge=0)  # the ball a strike is for (0 when not a strike)
+    p_hit: Vec3 = (0.0, 0.0, 0.0)  # where the strike meets that ball [m] (the servo's corrections start from it)
     times: tuple[float, ...] = param(min_length=1)  # knot times [s]
     q: tuple[float, ...]  # knot joint positions [rad], 7 per knot, row-major
 
@@ -138,6 +141,8 @@ class ArmState(Message):
     command_seq: int = param(0, ge=0)  # sequence number of the arm.command in force (0: none yet)
     command_t_capture: float = param(0.0, ge=0.0)  # that command's capture time [s]
     command_applied_t: float = param(0.0, ge=0.0)  # when it became the servo's setpoint source [s]
+    correction_t_capture: float = param(0.0, ge=0.0)  # capture time behind the servo's latest correction [s]
+    correction_applied_t: float = param(0.0, ge=0.0)  # when that correction reached the setpoint [s]
 
 
 @dataclass(frozen=True, kw_only=True)

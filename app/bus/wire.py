@@ -28,9 +28,9 @@ def encode(msg: Message) -> list[bytes]:
     return [msg.topic.encode(), msgpack.packb(body, use_bin_type=True)]
 
 
-def stamp(msg: Message, seq: int, src: str) -> Message:
-    """The message with the publisher's sequence number and source."""
-    return replace(msg, seq=seq, src=src)
+def stamp(msg: Message, seq: int, src: str, t_sent: float) -> Message:
+    """The message with the publisher's sequence number, source and send time [s]."""
+    return replace(msg, seq=seq, src=src, t_sent=t_sent)
 
 
 class Decoder:

@@ -7,6 +7,7 @@ from typing import Literal
 
 from app.arm.kinematics import ArmConfig
 from app.arm.posture import PostureConfig
+from app.arm.servo_correction import ServoCorrectionConfig
 from app.arm.servo_link import CanConfig
 from app.errors import SchemaError
 from app.frames import Transform
@@ -124,6 +125,7 @@ class Config:
     arm: ArmConfig
     posture: PostureConfig
     can: CanConfig
+    servo_correction: ServoCorrectionConfig
     strategy: StrategyConfig
     world: WorldConfig
     experiment: ExperimentConfig

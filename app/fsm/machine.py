@@ -167,7 +167,7 @@ class RobotFsm:
                 self._refused_stroke(now, reply, refusal)
             return self._flush()
         ball.reply = reply
-        self._command(strike, "strike", now, "plan")
+        self._command(strike, "strike", now, "plan", reply.p_hit)
         if self.state == "tracking":
             self.counters["strikes"] += 1
             self._fire("strike", now, f"cid {reply.cid:.3f}, hit in {reply.t_hit - now:.3f} s")
@@ -277,7 +277,7 @@ class RobotFsm:
         except PlanningRefusal:
             return  # keep the stroke in force: it was feasible, the correction is not
         self.counters["corrections"] += 1
-        self._command(strike, "strike", now, "correction")
+        self._command(strike, "strike", now, "correction", pred.p_hit)
 
     def _recover(self, now: float) -> None:
         t0, q0, dq0 = self._start_state(now)
@@ -287,7 +287,10 @@ class RobotFsm:
             return  # stays where it is; the next arm state tries again
         self._command(strike, "recover", now, "recovery")
 
-    def _command(self, strike: Strike, kind: str, now: float, cause: str) -> None:
+    def _command(
+        self, strike: Strike, kind: str, now: float, cause: str, p_hit: tuple[float, float, float] | None = None
+    ) -> None:
+        """Send a trajectory; a strike names its ball and where it meets it (the servo corrects from there)."""
         self.trajectory = strike
         times, q = strike.knots(self.cfg.servo_period_s)
         self._out.append(
@@ -295,6 +298,8 @@ class RobotFsm:
                 kind=kind,
                 cause=cause,
                 t_hit=strike.t_hit if kind == "strike" else 0.0,
+                ball_id=self.ball.ball_id if p_hit is not None else 0,
+                p_hit=tuple(float(v) for v in p_hit) if p_hit is not None else (0.0, 0.0, 0.0),
                 times=tuple(float(t) for t in times),
                 q=tuple(float(v) for v in q.ravel()),
                 t_capture=self._capture,

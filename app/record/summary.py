@@ -20,9 +20,10 @@ class SessionSummary:
     longest_rally: int = 0
     landing_errors_m: list[float] = field(default_factory=list)  # true landing point to the planned target
     landings: list[tuple[float, float, float, float]] = field(default_factory=list)  # x, y, target x, target y
-    latencies_s: list[float] = field(default_factory=list)  # frame capture -> arm setpoint, per command
-    latency_causes: list[str] = field(default_factory=list)  # each command's cause (plan, correction, recovery;
-    # unrecorded: the command itself is not in the recording, e.g. sent before the recorder subscribed)
+    latencies_s: list[float] = field(default_factory=list)  # frame capture -> arm setpoint, per setpoint change
+    latency_causes: list[str] = field(default_factory=list)  # each change's cause: a command's (plan, correction,
+    # recovery; unrecorded: the command is not in the recording, e.g. sent before the recorder subscribed) or
+    # servo_correction (the arm moved the stroke in force itself)
     misses: dict[str, int] = field(default_factory=dict)  # why the robot lost points
 
     def as_dict(self) -> dict:
@@ -59,14 +60,18 @@ def summarise(messages: Iterable[Message]) -> SessionSummary:
     plans: list[PlanReply] = []
     latencies: dict[int, float] = {}  # command seq -> capture to setpoint [s], from its first arm state
     causes: dict[int, str] = {}  # command seq -> its cause (recorded before or after the arm's state)
+    corrections: dict[float, float] = {}  # capture time -> capture to setpoint [s], per servo correction
     last_robot_hit = -1.0
     for msg in messages:
         if isinstance(msg, PlanReply) and msg.ok:
             plans = [*plans[-7:], msg]
         elif isinstance(msg, ArmCommand):
             causes[msg.seq] = msg.cause
-        elif isinstance(msg, ArmState) and msg.command_seq and msg.command_t_capture > 0:
-            latencies.setdefault(msg.command_seq, msg.command_applied_t - msg.command_t_capture)
+        elif isinstance(msg, ArmState):
+            if msg.command_seq and msg.command_t_capture > 0:
+                latencies.setdefault(msg.command_seq, msg.command_applied_t - msg.command_t_capture)
+            if msg.correction_t_capture > 0:
+                corrections.setdefault(msg.correction_t_capture, msg.correction_applied_t - msg.correction_t_capture)
         elif isinstance(msg, SimEvent):
             kind = msg.kind
             if kind == "incoming":
@@ -88,6 +93,8 @@ def summarise(messages: Iterable[Message]) -> SessionSummary:
             elif kind == "rally_end":
                 out.rallies += 1
                 out.longest_rally = max(out.longest_rally, msg.returns)
-    out.latencies_s = list(latencies.values())
-    out.latency_causes = [causes.get(seq, "") or "unrecorded" for seq in latencies]
+    out.latencies_s = [*latencies.values(), *corrections.values()]
+    out.latency_causes = [causes.get(seq, "") or "unrecorded" for seq in latencies] + ["servo_correction"] * len(
+        corrections
+    )
     return out

@@ -57,7 +57,7 @@ def test_every_topic_has_a_sample_and_round_trips_with_its_envelope():
     assert {m.topic for m in SAMPLES} == set(TOPICS)
     dec = Decoder()
     for i, msg in enumerate(SAMPLES):
-        sent = stamp(msg, seq=i + 1, src="test")
+        sent = stamp(msg, seq=i + 1, src="test", t_sent=100.0 + i)
         assert dec.decode(encode(sent)) == sent
     assert dec.decoded == len(SAMPLES) and not dec.dropped
 

@@ -16,10 +16,11 @@ def command(seq: int, cause: str) -> ArmCommand:
     return ArmCommand(seq=seq, kind="strike", cause=cause, t_hit=1.0, times=(0.5, 1.0), q=(0.0,) * 14)
 
 
-def arm(seq: int, t_capture: float, applied: float) -> ArmState:
+def arm(seq: int, t_capture: float, applied: float, corrected: tuple[float, float] = (0.0, 0.0)) -> ArmState:
     return ArmState(
         t=applied, q=(0.0,) * 7, dq=(0.0,) * 7, drive_states=("x",) * 7,
         command_seq=seq, command_t_capture=t_capture, command_applied_t=applied,
+        correction_t_capture=corrected[0], correction_applied_t=corrected[1],
     )  # fmt: skip
 
 
@@ -32,6 +33,9 @@ def test_a_session_gives_its_return_rate_landing_error_and_latency_by_cause():
         arm(1, t_capture=0.40, applied=0.43),  # the same command in force: counted once
         arm(2, t_capture=0.60, applied=0.605),  # the recorder may get the arm's state before the command
         command(2, "correction"),
+        arm(2, t_capture=0.60, applied=0.605, corrected=(0.70, 0.708)),  # the servo moved the stroke itself
+        arm(2, t_capture=0.60, applied=0.605, corrected=(0.70, 0.708)),  # counted once
+        arm(2, t_capture=0.60, applied=0.605, corrected=(0.71, 0.716)),
         event(1.0, "robot_hit"),
         event(1.6, "landed", p=(0.3, 0.8, 0.02), on_opponent_half=True),
         event(2.0, "incoming"),
@@ -42,6 +46,7 @@ def test_a_session_gives_its_return_rate_landing_error_and_latency_by_cause():
     assert s["incoming"] == 2 and s["returned"] == 1 and s["return_rate"] == 0.5
     assert s["landing_error_mean"] == pytest.approx(0.3)
     assert s["points_lost"] == 1 and s["misses"] == {"the ball passed the robot": 1} and s["longest_rally"] == 1
-    assert s["latency_ms"]["n"] == 2
+    assert s["latency_ms"]["n"] == 4
     by = s["latency_ms_by_cause"]
     assert by["plan"]["p50"] == pytest.approx(30.0) and by["correction"]["p50"] == pytest.approx(5.0)
+    assert by["servo_correction"]["n"] == 2 and by["servo_correction"]["p50"] == pytest.approx(7.0)

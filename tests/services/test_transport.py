@@ -55,11 +55,14 @@ def test_messages_arrive_stamped_in_order_over_ipc_and_tcp(ctx, tmp_path, scheme
     sub = Subscriber(ctx, [pub.address], ["ball.observation"], rcvhwm=1000)
     try:
         assert publish_until_received(pub, sub, OBS)
+        before = time.time()
         for i in range(50):
             pub.publish(replace(OBS, t=2.0 + i))
         got = receive_until(sub, 50)
         assert [m.t for m in got] == [2.0 + i for i in range(50)]
         assert all(m.src == "capture" for m in got)
+        sent = [m.t_sent for m in got]
+        assert before <= sent[0] and sent == sorted(sent) and sent[-1] <= time.time()  # the send time, stamped
         seqs = [m.seq for m in got]
         assert seqs == list(range(seqs[0], seqs[0] + 50))
     finally:
@@ -86,7 +89,7 @@ def test_subscriber_gets_only_its_topics_and_counts_malformed_frames(ctx, tmp_pa
             received += sub.receive()
         assert sub.decoder.dropped["malformed"] >= 1
         assert sub.decoder.dropped["invalid"] >= 1
-        assert received and all(replace(m, seq=0, src="") == OBS for m in received)  # only good ones
+        assert received and all(replace(m, seq=0, src="", t_sent=0.0) == OBS for m in received)  # only good ones
     finally:
         raw.close(0)
         pub.close()

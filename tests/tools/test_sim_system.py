@@ -24,7 +24,8 @@ def test_twenty_cooperative_rallies_return_at_least_ninety_percent_and_replay(tm
     assert summary["return_rate"] >= 0.9, summary  # the target (runs here: 97-98 %)
     assert summary["landing_error_mean"] < 0.2
     assert summary["latency_ms"]["n"] > 0
-    assert set(summary["latency_ms_by_cause"]) <= {"plan", "correction", "recovery", "unrecorded"}
+    assert set(summary["latency_ms_by_cause"]) <= {"plan", "correction", "servo_correction", "recovery", "unrecorded"}
+    assert summary["latency_ms_by_cause"]["servo_correction"]["n"] > 0  # the arm moved strokes itself
     assert (tmp_path / summary["plot"].split("/")[-1]).is_file()
     assert main(["replay", summary["recording"], "--offline", "--json"]) == 0
     replay = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

@@ -1,0 +1,125 @@
+"""The servo's own correction of the stroke in force: the racket meets the newer prediction's
+ball, at its time, with the planned face and velocity; the setpoints stay smooth; what it
+cannot do is refused with a reason and leaves the stroke as it was."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from app.arm.kinematics import ArmModel
+from app.arm.knots import Trajectory
+from app.arm.servo_correction import CorrectedStroke
+from app.arm.strike import face_centre, plan_strike
+from app.bus.messages import ArmCommand, BallPrediction
+from app.config import config_dir
+
+PERIOD = 0.004
+BALL = np.array([0.45, -1.2, 0.35])
+NORMAL = np.array([0.0, 0.95, 0.3]) / np.linalg.norm([0.0, 0.95, 0.3])
+RADIUS = 0.02
+T_HIT = 0.4
+
+
+@pytest.fixture(scope="module")
+def arm(cfg) -> ArmModel:
+    return ArmModel(cfg.arm, cfg.frames.shoulder, config_dir())
+
+
+def command(arm: ArmModel, t0: float = 0.0, q0=None, dq0=None, ball=BALL, t_hit=T_HIT, ball_id=3) -> ArmCommand:
+    q0 = arm.q_wait if q0 is None else q0
+    dq0 = np.zeros(7) if dq0 is None else dq0
+    strike = plan_strike(arm, t0, q0, dq0, t_hit, face_centre(ball, NORMAL, RADIUS), NORMAL, 1.5 * NORMAL)
+    times, q = strike.knots(PERIOD)
+    return ArmCommand(
+        kind="strike", t_hit=t_hit, ball_id=ball_id, p_hit=tuple(ball), times=tuple(times), q=tuple(q.ravel())
+    )
+
+
+def stroke(arm, cfg, cmd: ArmCommand) -> CorrectedStroke:
+    return CorrectedStroke(Trajectory(cmd), arm, cfg.servo_correction, PERIOD)
+
+
+def prediction(ball=BALL, t_hit=T_HIT, ball_id=3, t_capture=0.1) -> BallPrediction:
+    return BallPrediction(
+        t=0.1,
+        ball_id=ball_id,
+        t_hit=t_hit,
+        p_hit=tuple(ball),
+        v_in=(0.0, -5.0, 0.0),
+        w_in=(0.0, 0.0, 0.0),
+        covariance=(0.0,) * 36,
+        t_capture=t_capture,
+    )
+
+
+def racket_velocity(arm, s: CorrectedStroke, t: float) -> np.ndarray:
+    q = s.sample(np.array([t - PERIOD, t, t + PERIOD]))
+    return arm.jacobian(q[1])[:3] @ ((q[2] - q[0]) / (2 * PERIOD))
+
+
+def test_a_correction_puts_the_face_on_the_new_ball_at_its_time_with_the_planned_face_and_velocity(arm, cfg):
+    s = stroke(arm, cfg, command(arm))
+    planned_v = racket_velocity(arm, s, T_HIT)
+    moved, later = BALL + np.array([0.02, 0.0, -0.015]), T_HIT + 0.006
+    assert s.correct(prediction(moved, later), now=0.2) == ""
+    centre, normal = arm.racket(s.at(later))
+    assert np.linalg.norm(centre - face_centre(moved, NORMAL, RADIUS)) < 0.002  # on the new ball
+    assert np.degrees(np.arccos(np.clip(normal @ NORMAL, -1, 1))) < 1.0  # the face does not turn
+    assert np.linalg.norm(racket_velocity(arm, s, later) - planned_v) < 0.05  # the planned stroke
+    assert s.at(s.t_end + 0.1) == pytest.approx(arm.q_wait, abs=1e-6)  # back in the waiting posture
+
+
+def test_the_setpoints_stay_smooth_through_successive_corrections(arm, cfg):
+    s = stroke(arm, cfg, command(arm))
+    ts = np.arange(0.0, s.t_end, PERIOD)
+    before = s.sample(ts)
+    assert s.correct(prediction(BALL + np.array([0.015, 0.0, 0.0])), now=0.2) == ""
+    assert s.correct(prediction(BALL + np.array([0.03, 0.0, 0.01]), T_HIT + 0.004), now=0.25) == ""
+    after = s.sample(ts)
+    assert np.allclose(after[ts <= 0.2], before[ts <= 0.2])  # nothing changes in the past
+    dq = np.diff(after, axis=0) / PERIOD
+    assert np.abs(np.diff(dq, axis=0)).max() / PERIOD <= arm.ddq_max.max()  # no jump in velocity
+    assert np.all(np.abs(dq) <= arm.dq_max * 1.001)
+
+
+@pytest.mark.parametrize(
+    ("pred", "now", "why"),
+    [
+        (prediction(ball_id=4), 0.2, "not_this_stroke"),
+        (prediction(t_hit=T_HIT), T_HIT - 0.01, "late"),
+        (prediction(BALL + np.array([0.08, 0.0, 0.0])), 0.2, "too_far"),
+        (prediction(t_hit=T_HIT + 0.05), 0.2, "too_far"),
+        (prediction(BALL + np.array([0.0, 0.0, 0.045])), T_HIT - 0.035, "limits"),
+    ],
+)
+def test_what_it_cannot_do_is_refused_with_a_reason_and_the_stroke_stays(arm, cfg, pred, now, why):
+    s = stroke(arm, cfg, command(arm))
+    ts = np.arange(0.0, s.t_end, PERIOD)
+    before = s.sample(ts)
+    assert s.correct(pred, now) == why
+    assert np.array_equal(s.sample(ts), before)
+
+
+def test_a_recovery_is_never_corrected(arm, cfg):
+    cmd = command(arm)
+    assert stroke(arm, cfg, replace(cmd, kind="recover", ball_id=0)).correct(prediction(), 0.2) == "not_this_stroke"
+
+
+def test_a_new_command_takes_over_without_a_jump_and_what_was_corrected_fades_into_it(arm, cfg):
+    first = stroke(arm, cfg, command(arm))
+    moved = BALL + np.array([0.02, 0.0, 0.01])
+    assert first.correct(prediction(moved), now=0.15) == ""
+    t0 = 0.2  # the fsm's new stroke for the moved ball, branched from its own (uncorrected) path
+    plain = Trajectory(command(arm))
+    q0, dq0 = plain.at(t0), (plain.at(t0 + PERIOD) - plain.at(t0 - PERIOD)) / (2 * PERIOD)
+    second = stroke(arm, cfg, command(arm, t0, q0, dq0, ball=moved))
+    second.carry_over(first, t0)
+    ts = t0 + PERIOD * np.arange(3.0)
+    gap = second.sample(ts) - first.sample(ts)
+    assert np.abs(gap[0]).max() < 1e-9 and np.abs(gap).max() < 5e-4  # the setpoint goes on where it was
+    assert second.at(T_HIT) == pytest.approx(second.traj.at(T_HIT), abs=1e-9)  # by the hit: the new stroke alone
+    centre, _ = arm.racket(second.at(T_HIT))
+    assert np.linalg.norm(centre - face_centre(moved, NORMAL, RADIUS)) < 0.005

@@ -1,0 +1,96 @@
+"""The arm service's node on simulated drives: a strike command takes over, each newer
+prediction of its ball moves the setpoint from the next cycle on (counted, its latency in
+arm.state), a prediction of another ball or a disabled correction leaves it alone."""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from app.arm.strike import face_centre, plan_strike
+from app.bus.messages import ArmCommand, ArmState, BallPrediction
+from services.arm import ArmNode
+
+CHANNELS = itertools.count()
+BALL = np.array([0.45, -1.2, 0.35])
+NORMAL = np.array([0.0, 0.95, 0.3]) / np.linalg.norm([0.0, 0.95, 0.3])
+
+
+def node_for(cfg, enabled: bool = True) -> ArmNode:
+    can = replace(cfg.can, channel=f"ttbot-node-{next(CHANNELS)}", simulated=True, interface="virtual")
+    node = ArmNode(replace(cfg, can=can, servo_correction=replace(cfg.servo_correction, enabled=enabled)))
+    node.start(time.time())
+    return node
+
+
+def strike_command(node: ArmNode, now: float, ball_id: int = 5) -> ArmCommand:
+    arm = node.arm
+    t_hit = now + 0.4
+    strike = plan_strike(arm, now, node.hold, np.zeros(7), t_hit, face_centre(BALL, NORMAL, 0.02), NORMAL, 1.5 * NORMAL)
+    times, q = strike.knots(node.tick_period_s)
+    return ArmCommand(
+        kind="strike", t_hit=t_hit, ball_id=ball_id, p_hit=tuple(BALL), times=tuple(times), q=tuple(q.ravel())
+    )
+
+
+def prediction(cmd: ArmCommand, dz: float, ball_id: int, t_capture: float) -> BallPrediction:
+    p = BALL + np.array([0.0, 0.0, dz])
+    return BallPrediction(
+        t=t_capture, ball_id=ball_id, t_hit=cmd.t_hit, p_hit=tuple(p), v_in=(0.0, -5.0, 0.0), w_in=(0.0,) * 3,
+        covariance=(0.0,) * 36, t_capture=t_capture,
+    )  # fmt: skip
+
+
+def run(node: ArmNode, cmd: ArmCommand, pred: BallPrediction, now: float) -> tuple[ArmState, np.ndarray, np.ndarray]:
+    """The command, two cycles, the prediction, one more cycle: arm.state and the setpoint before/after."""
+    node.on_message(cmd, now)
+    period = node.tick_period_s
+    for k in range(2):
+        node.on_tick(now + k * period)
+    t = now + 2 * period
+    before = node.current.at(t + period)
+    node.on_message(pred, t)
+    (state,) = node.on_tick(t)
+    return state, before, node.current.at(t + period)
+
+
+@pytest.fixture
+def now() -> float:
+    return time.time()
+
+
+def test_a_newer_prediction_moves_the_setpoint_at_the_next_cycle_and_reports_its_latency(cfg, now):
+    node = node_for(cfg)
+    try:
+        cmd = strike_command(node, now)
+        state, before, after = run(node, cmd, prediction(cmd, 0.02, 5, t_capture=now + 0.001), now)
+        assert node.counters()["corrections"] == 1
+        assert np.max(np.abs(after - before)) > 1e-8  # the next setpoint moved (a smooth start)
+        centre, _ = node.arm.racket(node.current.at(cmd.t_hit))
+        moved = face_centre(BALL + np.array([0.0, 0.0, 0.02]), NORMAL, 0.02)
+        assert np.linalg.norm(centre - moved) < 0.003  # at the hit: onto the new ball
+        assert state.correction_t_capture == now + 0.001 and state.correction_applied_t == now + 2 * node.tick_period_s
+        assert state.command_seq == cmd.seq and not state.fault
+    finally:
+        node.close()
+
+
+@pytest.mark.parametrize(
+    ("enabled", "ball_id", "counter"), [(True, 6, "corrections_not_this_stroke"), (False, 5, None)]
+)
+def test_another_balls_prediction_or_a_disabled_correction_leaves_the_stroke(cfg, now, enabled, ball_id, counter):
+    node = node_for(cfg, enabled)
+    try:
+        assert ("tracker" in node.inputs()) is enabled
+        cmd = strike_command(node, now)
+        state, before, after = run(node, cmd, prediction(cmd, 0.02, ball_id, t_capture=now + 0.001), now)
+        assert np.array_equal(after, before)
+        assert node.counters().get("corrections") == 0 and state.correction_t_capture == 0.0
+        if counter:
+            assert node.counters()[counter] == 1
+    finally:
+        node.close()

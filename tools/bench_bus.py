@@ -1,0 +1,94 @@
+"""Benchmark case of the bus: one hop between two processes, the floor of every path across them.
+
+A BallPrediction goes to an echo process over the services' own transport (ipc, msgpack,
+validation on decode) at the camera rate and comes back; one hop is half the round trip.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+import zmq
+
+from app.bus.messages import BallPrediction
+from app.config import Config
+from services.transport import Publisher, Subscriber
+from tools.bench import Case
+
+HOPS = 400  # messages timed, at RATE_HZ
+RATE_HZ = 200.0
+TOPIC = "ball.prediction"
+
+
+def echo(listen: str, publish: str) -> None:
+    """The echo process: every prediction received is sent back at once; ball_id 0 ends it."""
+    ctx = zmq.Context()
+    sub = Subscriber(ctx, [listen], [TOPIC], rcvhwm=1000)
+    pub = Publisher(ctx, publish, "echo", sndhwm=1000)
+    poller = zmq.Poller()
+    poller.register(sub.socket, zmq.POLLIN)
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline:
+        if not poller.poll(100):
+            continue
+        for msg in sub.receive():
+            if msg.ball_id == 0:
+                return
+            pub.publish(msg)
+
+
+def _prediction(ball_id: int) -> BallPrediction:
+    return BallPrediction(
+        t=time.time(), ball_id=ball_id, t_hit=1.0, p_hit=(0.3, -1.2, 0.3), v_in=(0.0, -5.0, 0.5),
+        w_in=(0.0, 0.0, 0.0), covariance=(0.0,) * 36,
+    )  # fmt: skip
+
+
+def _hop_figures(cfg: Config) -> dict:
+    with tempfile.TemporaryDirectory() as folder:
+        out, back = f"ipc://{folder}/out.pub", f"ipc://{folder}/back.pub"
+        ctx = zmq.Context()
+        pub = Publisher(ctx, out, "bench", sndhwm=1000)
+        code = f"from tools.bench_bus import echo; echo({out!r}, {back!r})"
+        child = subprocess.Popen([sys.executable, "-c", code])
+        sub = Subscriber(ctx, [back], [TOPIC], rcvhwm=1000)
+        poller = zmq.Poller()
+        poller.register(sub.socket, zmq.POLLIN)
+        try:
+            deadline = time.monotonic() + 30.0
+            while not sub.receive():  # the slow joiner, both ways
+                if time.monotonic() > deadline or child.poll() is not None:
+                    return {"failed": "the echo process did not answer"}
+                pub.publish(_prediction(1))
+                time.sleep(0.01)
+            time.sleep(0.05)
+            sub.receive()
+            trips = []
+            for k in range(HOPS):
+                sent = time.perf_counter()
+                pub.publish(_prediction(2 + k))
+                if poller.poll(1000) and sub.receive():
+                    trips.append(time.perf_counter() - sent)
+                time.sleep(max(0.0, 1.0 / RATE_HZ - (time.perf_counter() - sent)))
+            pub.publish(_prediction(0))
+            child.wait(timeout=10)
+        finally:
+            if child.poll() is None:
+                child.kill()
+            pub.close()
+            sub.close()
+            ctx.term()
+    hop = np.array(trips) / 2.0 * 1000.0
+    return {
+        "hops": len(trips),
+        "lost": HOPS - len(trips),
+        "hop_ms": {"p50": float(np.percentile(hop, 50)), "p90": float(np.percentile(hop, 90)),
+                   "p99": float(np.percentile(hop, 99))},
+    }  # fmt: skip
+
+
+CASES = [Case("bus.hop", None, figures=_hop_figures)]  # figures only: across two processes
