@@ -155,13 +155,18 @@ def _print(r: dict) -> None:
     if lat["n"]:
         print(
             f"latency frame capture -> arm setpoint: p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms "
-            f"({lat['n']} commands)"
+            f"({lat['n']} setpoint changes)"
         )
         by = "; ".join(
             f"{cause} p50 {v['p50']:.2f} ms, p99 {v['p99']:.2f} ms ({v['n']})"
             for cause, v in r["latency_ms_by_cause"].items()
         )
         print(f"  by cause: {by}")
+        stages = "; ".join(
+            f"{k} p50 {v['p50']:.2f} ms, p99 {v['p99']:.2f} ms" for k, v in r["servo_correction_stages_ms"].items()
+        )
+        if stages:
+            print(f"  servo corrections by stage: {stages}")
     if r["misses"]:
         print("robot lost points: " + ", ".join(f"{k} x{v}" for k, v in r["misses"].items()))
     print(f"recording {r['recording']}; plot {r['plot']}")

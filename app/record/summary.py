@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.bus.messages import ArmCommand, ArmState, Message, PlanReply, SimEvent
+from app.bus.messages import ArmCommand, ArmState, BallObservation, BallPrediction, Message, PlanReply, SimEvent
 
 
 @dataclass
@@ -25,6 +25,9 @@ class SessionSummary:
     # recovery; unrecorded: the command is not in the recording, e.g. sent before the recorder subscribed) or
     # servo_correction (the arm moved the stroke in force itself)
     misses: dict[str, int] = field(default_factory=dict)  # why the robot lost points
+    # the servo corrections' latency by stage [s]: capture (frame to observation sent: the trigger's hop,
+    # rendering, detection), tracker (observation to prediction sent), arm (prediction sent to setpoint)
+    stages_s: dict[str, list[float]] = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         err = np.array(self.landing_errors_m)
@@ -42,6 +45,7 @@ class SessionSummary:
             "longest_rally": self.longest_rally,
             "latency_ms": _percentiles(lat),
             "latency_ms_by_cause": {c: _percentiles(lat[causes == c]) for c in sorted(set(self.latency_causes))},
+            "servo_correction_stages_ms": {k: _percentiles(np.array(v) * 1000.0) for k, v in self.stages_s.items()},
             "misses": dict(self.misses),
         }
 
@@ -61,10 +65,13 @@ def summarise(messages: Iterable[Message]) -> SessionSummary:
     latencies: dict[int, float] = {}  # command seq -> capture to setpoint [s], from its first arm state
     causes: dict[int, str] = {}  # command seq -> its cause (recorded before or after the arm's state)
     corrections: dict[float, float] = {}  # capture time -> capture to setpoint [s], per servo correction
+    sent: dict[tuple[str, float], float] = {}  # (topic, capture time) -> when it was sent [s]
     last_robot_hit = -1.0
     for msg in messages:
         if isinstance(msg, PlanReply) and msg.ok:
             plans = [*plans[-7:], msg]
+        elif isinstance(msg, BallObservation | BallPrediction) and msg.t_sent > 0:
+            sent[(msg.topic, msg.t_capture)] = msg.t_sent
         elif isinstance(msg, ArmCommand):
             causes[msg.seq] = msg.cause
         elif isinstance(msg, ArmState):
@@ -94,7 +101,21 @@ def summarise(messages: Iterable[Message]) -> SessionSummary:
                 out.rallies += 1
                 out.longest_rally = max(out.longest_rally, msg.returns)
     out.latencies_s = [*latencies.values(), *corrections.values()]
+    out.stages_s = _stages(corrections, sent)
     out.latency_causes = [causes.get(seq, "") or "unrecorded" for seq in latencies] + ["servo_correction"] * len(
         corrections
     )
     return out
+
+
+def _stages(corrections: dict[float, float], sent: dict[tuple[str, float], float]) -> dict[str, list[float]]:
+    """Each servo correction's path split where its observation and prediction were sent."""
+    out: dict[str, list[float]] = {"capture": [], "tracker": [], "arm": []}
+    for t_capture, latency in corrections.items():
+        obs, pred = sent.get(("ball.observation", t_capture)), sent.get(("ball.prediction", t_capture))
+        if obs is None or pred is None:
+            continue
+        out["capture"].append(obs - t_capture)
+        out["tracker"].append(pred - obs)
+        out["arm"].append(t_capture + latency - pred)
+    return out if out["capture"] else {}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from app.bus.messages import ArmCommand, ArmState, PlanReply, SimEvent
+from app.bus.messages import ArmCommand, ArmState, BallObservation, BallPrediction, PlanReply, SimEvent
 from app.record.summary import summarise
 
 
@@ -33,6 +33,18 @@ def test_a_session_gives_its_return_rate_landing_error_and_latency_by_cause():
         arm(1, t_capture=0.40, applied=0.43),  # the same command in force: counted once
         arm(2, t_capture=0.60, applied=0.605),  # the recorder may get the arm's state before the command
         command(2, "correction"),
+        BallObservation(t=0.70, p=(0.0, 0.0, 0.3), cameras=("ca", "cb"), residual_px=0.1, t_capture=0.70, t_sent=0.703),
+        BallPrediction(
+            t=0.70,
+            ball_id=1,
+            t_hit=1.0,
+            p_hit=(0.3, -1.2, 0.3),
+            v_in=(0.0, -5.0, 0.0),
+            w_in=(0.0,) * 3,
+            covariance=(0.0,) * 36,
+            t_capture=0.70,
+            t_sent=0.704,
+        ),
         arm(2, t_capture=0.60, applied=0.605, corrected=(0.70, 0.708)),  # the servo moved the stroke itself
         arm(2, t_capture=0.60, applied=0.605, corrected=(0.70, 0.708)),  # counted once
         arm(2, t_capture=0.60, applied=0.605, corrected=(0.71, 0.716)),
@@ -50,3 +62,6 @@ def test_a_session_gives_its_return_rate_landing_error_and_latency_by_cause():
     by = s["latency_ms_by_cause"]
     assert by["plan"]["p50"] == pytest.approx(30.0) and by["correction"]["p50"] == pytest.approx(5.0)
     assert by["servo_correction"]["n"] == 2 and by["servo_correction"]["p50"] == pytest.approx(7.0)
+    stages = s["servo_correction_stages_ms"]  # only the correction whose observation and prediction are recorded
+    assert stages["capture"]["n"] == 1 and stages["capture"]["p50"] == pytest.approx(3.0)
+    assert stages["tracker"]["p50"] == pytest.approx(1.0) and stages["arm"]["p50"] == pytest.approx(4.0)
