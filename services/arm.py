@@ -111,7 +111,7 @@ class ArmNode(Node):
         if self.correction.enabled and self.current is not None:
             stroke.carry_over(self.current, t_set)
         if self.correction.enabled and self.prediction is not None and stroke.strike:
-            stroke.correct(self.prediction, now)  # the newest prediction may be newer than the command's
+            stroke.correct(self.prediction, t_set)  # the newest prediction may be newer than the command's
         self.current, self.next = stroke, None
         stroke.traj.applied_t = now  # this cycle's setpoint is the new command's: the latency's end
 

@@ -123,3 +123,19 @@ def test_a_new_command_takes_over_without_a_jump_and_what_was_corrected_fades_in
     assert second.at(T_HIT) == pytest.approx(second.traj.at(T_HIT), abs=1e-9)  # by the hit: the new stroke alone
     centre, _ = arm.racket(second.at(T_HIT))
     assert np.linalg.norm(centre - face_centre(moved, NORMAL, RADIUS)) < 0.005
+
+
+def test_a_correction_right_at_the_take_over_starts_from_the_carried_setpoints(arm, cfg):
+    first = stroke(arm, cfg, command(arm))
+    moved = BALL + np.array([0.02, 0.0, 0.01])
+    assert first.correct(prediction(moved), now=0.15) == ""
+    t0 = 0.2
+    plain = Trajectory(command(arm))
+    q0, dq0 = plain.at(t0), (plain.at(t0 + PERIOD) - plain.at(t0 - PERIOD)) / (2 * PERIOD)
+    second = stroke(arm, cfg, command(arm, t0, q0, dq0, ball=BALL))  # a stroke planned from an older prediction
+    second.carry_over(first, t0)
+    assert second.correct(prediction(moved), t0) == ""  # the newest prediction, at once
+    ts = t0 + PERIOD * np.arange(3.0)
+    assert np.abs(second.sample(ts) - first.sample(ts)).max() < 5e-4  # no jump: it starts where the setpoint is
+    centre, _ = arm.racket(second.at(T_HIT))
+    assert np.linalg.norm(centre - face_centre(moved, NORMAL, RADIUS)) < 0.003

@@ -11,6 +11,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from app.arm.knots import Trajectory
 from app.arm.strike import face_centre, plan_strike
 from app.bus.messages import ArmCommand, ArmState, BallPrediction
 from services.arm import ArmNode
@@ -92,5 +93,42 @@ def test_another_balls_prediction_or_a_disabled_correction_leaves_the_stroke(cfg
         assert node.counters().get("corrections") == 0 and state.correction_t_capture == 0.0
         if counter:
             assert node.counters()[counter] == 1
+    finally:
+        node.close()
+
+
+def test_a_new_stroke_takes_over_from_the_corrected_setpoints_without_a_jump(cfg, now):
+    node = node_for(cfg)
+    sent: list[np.ndarray] = []
+    cycle = node.link.cycle
+    node.link.cycle = lambda q, t: (sent.append(np.array(q)), cycle(q, t))[1]
+    try:
+        period = node.tick_period_s
+        first = strike_command(node, now)
+        node.on_message(first, now)
+        ticks = iter(now + k * period for k in range(200))
+        for _ in range(10):
+            node.on_tick(next(ticks))
+        t = now + 10 * period
+        node.on_message(prediction(first, 0.03, 5, t_capture=t), t)  # the servo moves the stroke up 3 cm
+        for _ in range(45):
+            node.on_tick(next(ticks))
+        t0 = now + 60 * period  # the fsm's new stroke for it, from its own (uncorrected) path, mid-correction
+        plain = Trajectory(first)
+        dq0 = (plain.at(t0 + period) - plain.at(t0 - period)) / (2 * period)
+        up = BALL + np.array([0.0, 0.0, 0.03])
+        strike = plan_strike(
+            node.arm, t0, plain.at(t0), dq0, first.t_hit, face_centre(up, NORMAL, 0.02), NORMAL, NORMAL
+        )
+        times, q = strike.knots(period)
+        second = replace(
+            first, p_hit=tuple(BALL + np.array([0.0, 0.0, 0.03])), times=tuple(times), q=tuple(q.ravel()), seq=2
+        )
+        node.on_message(second, now + 55 * period)
+        for _ in range(30):
+            node.on_tick(next(ticks))
+        assert node.current.traj.cmd.seq == 2
+        ddq = np.diff(np.array(sent), n=2, axis=0) / period**2
+        assert np.all(np.abs(ddq) <= node.arm.ddq_max)  # no jump at the take-over
     finally:
         node.close()
