@@ -159,6 +159,10 @@ class GcWatch:
         self.max_us = max(self.max_us, us)
         self.long += us > self.LONG_MS * 1000
 
+    def reset(self) -> None:
+        """Forget what was seen so far (the start-up's own full collection is not a loop's pause)."""
+        self.max_us, self.long = 0, 0
+
     def close(self) -> None:
         gc.callbacks.remove(self._on_gc)
 
@@ -319,6 +323,7 @@ class Service:
             # the collector's way, so its full collections stay short (and the loop's pauses with them)
             gc.collect()
             gc.freeze()
+            self.gc.reset()
             self.state = "running"
             self.heartbeat()
             sd_notify("READY=1")

@@ -79,7 +79,7 @@ class DwaEstimator:
         """Indices, distances (scaled) and bandwidth of the records in the kernel's reach."""
         s = self.settings
         tail = np.arange(self.n_tree, len(self.x))
-        tail_d = np.linalg.norm(self.x[tail] - xq, axis=1)
+        tail_d = np.sqrt(np.square(self.x[self.n_tree :] - xq).sum(axis=1)) if tail.size else np.zeros(0)
         if s.bandwidth == "knn":
             k = min(s.k_neighbours, len(self.x))
             if self.n_tree:
@@ -103,8 +103,7 @@ class DwaEstimator:
             return Estimate(np.zeros(2), 0.0, 0)
         xq = np.asarray(q, float) / self.scale
         idx, dist, bandwidth = self._neighbours(xq)
-        u = dist / bandwidth
-        weights = np.where(u < 1.0, (1.0 - u**3) ** 3, 0.0)  # tricube
+        weights = np.maximum(1.0 - (dist / bandwidth) ** 3, 0.0) ** 3  # tricube, zero from u = 1 on
         if s.half_life > 0.0:
             weights = weights * 0.5 ** ((len(self.x) - 1 - idx) / s.half_life)
         total = weights.sum()
@@ -128,7 +127,7 @@ class DwaEstimator:
             local = np.linalg.solve(gram, wd.T @ r)[0]
         except np.linalg.LinAlgError:
             return Estimate(mean, confidence, int(idx.size))
-        used = r[weights > 0.0]
+        used = r if weights.min() > 0.0 else r[weights > 0.0]
         low, high = used.min(axis=0), used.max(axis=0)
         if np.any(local < low) or np.any(local > high):  # extrapolating beyond the data: the average is safer
             return Estimate(mean, confidence, int(idx.size))

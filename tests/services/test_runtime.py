@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import signal
 import subprocess
 import sys
@@ -11,7 +12,7 @@ import zmq
 
 from app.bus.messages import BallObservation, BallPrediction, Heartbeat
 from app.bus.wire import encode
-from services.runtime import Harness
+from services.runtime import GcWatch, Harness
 from services.tracker import TrackerNode
 from services.transport import Publisher, Subscriber, endpoint
 
@@ -137,3 +138,17 @@ def test_a_burst_of_latest_only_messages_is_handled_newest_only_and_the_rest_cou
             sub.close()
         service.pub.close()
         service.ctx.term()
+
+
+def test_the_gc_watch_times_full_collections_and_forgets_the_start_up_one():
+    watch = GcWatch()
+    try:
+        junk = [[i] for i in range(200_000)]  # something for the collector to walk
+        gc.collect()
+        assert watch.max_us > 0
+        watch.reset()
+        assert (watch.max_us, watch.long) == (0, 0)
+        gc.collect()
+        assert watch.max_us > 0 and len(junk) == 200_000
+    finally:
+        watch.close()
