@@ -5,13 +5,16 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
 
 from app.config import Config
+from app.errors import ConfigError
 from app.sim.ball_states import load_ball_states, shared_data_dir
 from app.sim.experiment import ExperimentResult, run_experiment
+from app.sim.robustness import check_targets, draw_world
 from app.strategy.learning import query
 
 
@@ -19,11 +22,17 @@ def register(sub, common: argparse.ArgumentParser) -> dict:
     p = sub.add_parser("experiment", parents=[common], help="the paper's landing-control experiment in simulation")
     p.add_argument("--json", action="store_true", help="one JSON object on the last line")
     p.add_argument("--plot", type=Path, metavar="DIR", help="write the landing scatters and the error surface")
+    p.add_argument(
+        "--worlds", type=int, default=0, metavar="N",
+        help="instead: N worlds drawn around the configured one (app/sim/robustness.py), the targets on each",
+    )  # fmt: skip
     return {"experiment": run}
 
 
 def run(args: argparse.Namespace, cfg: Config) -> int:
     balls = load_ball_states(shared_data_dir(cfg.paths) / cfg.sim.ball_states).towards_robot()
+    if args.worlds:
+        return _worlds(args, cfg, balls)
     start = time.perf_counter()
     result = run_experiment(cfg, balls)
     seconds = time.perf_counter() - start
@@ -45,6 +54,39 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
         print(f"plots in {args.plot}")
     if args.json:
         print(json.dumps(summary))
+    return 0
+
+
+def _worlds(args: argparse.Namespace, cfg: Config, balls) -> int:
+    """The experiment on each of N drawn worlds: its figures and which of the targets hold."""
+    missing = {"none", "xy", "full"} - set(cfg.experiment.conditions)
+    if missing:
+        raise ConfigError("experiment.conditions", "none, xy and full for the targets", sorted(missing))
+    rng = np.random.default_rng(cfg.experiment.seed)
+    rows = []
+    head = f"{'world':<6} {'drag':>5} {'table e':>7} {'rubber':>6} {'bias deg':>12} {'noise':>5} | "
+    print(head + f"{'none std':>8} {'xy err':>7} {'full err':>8} {'full std':>8} {'floor':>6} {'hits':>6} | targets")
+    for k in range(args.worlds):
+        world = draw_world(cfg.world, cfg.physics.table.restitution, rng)
+        summary = run_experiment(replace(cfg, world=world), balls).summary()
+        targets = check_targets(summary)
+        rows.append({"world": asdict(world), "summary": summary, "targets": targets})
+        c = summary["conditions"]
+        rubber = world.racket_restitution_table[0][1] / cfg.world.racket_restitution_table[0][1]
+        noise = world.motion_sigma_speed / cfg.world.motion_sigma_speed
+        failed = [name for name, ok in targets.items() if not ok]
+        print(
+            f"{k + 1:<6} {world.k_d_scale:>5.2f} {world.table_restitution_scale:>7.3f} {rubber:>6.3f} "
+            f"{world.racket_bias_deg[0]:>5.1f},{world.racket_bias_deg[1]:>5.1f} {noise:>6.2f} | "
+            f"{c['none']['std_y']:>8.4f} {c['xy']['mean_error']:>7.4f} {c['full']['mean_error']:>8.4f} "
+            f"{c['full']['std_y']:>8.4f} {summary['floor_std_y']:>6.4f} {c['full']['hit_rate']:>6.1%} | "
+            + ("all met" if not failed else "missed: " + ", ".join(failed)),
+            flush=True,
+        )
+    passed = sum(all(r["targets"].values()) for r in rows)
+    print(f"worlds meeting every target: {passed} of {len(rows)}")
+    if args.json:
+        print(json.dumps({"worlds": rows, "passed": passed}))
     return 0
 
 
