@@ -24,6 +24,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 REBUILD_FRACTION = 0.1  # rebuild the KD-tree when the unindexed tail exceeds this share
+ROUNDING_M = 1e-9  # the fit of a constant residual may round past it
 
 
 @dataclass(frozen=True)
@@ -128,7 +129,7 @@ class DwaEstimator:
         except np.linalg.LinAlgError:
             return Estimate(mean, confidence, int(idx.size))
         used = r if weights.min() > 0.0 else r[weights > 0.0]
-        low, high = used.min(axis=0), used.max(axis=0)
+        low, high = used.min(axis=0) - ROUNDING_M, used.max(axis=0) + ROUNDING_M
         if np.any(local < low) or np.any(local > high):  # extrapolating beyond the data: the average is safer
             return Estimate(mean, confidence, int(idx.size))
         return Estimate(local, confidence, int(idx.size))

@@ -86,3 +86,11 @@ def test_records_added_after_the_tree_count_at_once_like_a_fresh_build():
     fresh = DwaEstimator(x, r, np.ones(3), SETTINGS)
     for q in rng.normal(size=(20, 3)):
         assert grown.estimate(q).dp == pytest.approx(fresh.estimate(q).dp)
+
+
+def test_a_constant_component_does_not_trip_the_extrapolation_guard():
+    rng = np.random.default_rng(2)
+    x = rng.uniform(-1, 1, size=(400, 6))
+    q = np.full(6, 0.3)  # field(): x constant at 0.1 (the fit rounds around it), y linear
+    est = DwaEstimator(x, field(x), np.ones(6), replace(SETTINGS, order=1, k_neighbours=40)).estimate(q)
+    assert est.dp == pytest.approx(field(q[None])[0], abs=1e-6)  # the linear fit, not the average
