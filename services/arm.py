@@ -98,7 +98,7 @@ class ArmNode(Node):
                 fault=fault,
                 command_seq=cur.traj.cmd.seq if cur else 0,
                 command_t_capture=cur.traj.cmd.t_capture if cur else 0.0,
-                command_applied_t=cur.applied_t if cur else 0.0,
+                command_applied_t=cur.traj.applied_t if cur else 0.0,
                 correction_t_capture=self.last_correction[0],
                 correction_applied_t=self.last_correction[1],
                 t_capture=cur.traj.cmd.t_capture if cur else 0.0,

@@ -1,6 +1,6 @@
 """Benchmark cases of the whole system: the fsm's share of the frame-to-setpoint path, and the
 latency across the processes measured by a short `ttbot sim` (capture time of the frame to the
-arm service's receipt of the command it led to, by cause)."""
+arm setpoint it changed, by cause, and the servo corrections' path by stage)."""
 
 from __future__ import annotations
 
@@ -61,7 +61,12 @@ def _latency_figures(cfg: Config) -> dict:
         if run.returncode != 0:
             return {"failed": run.stderr.strip().splitlines()[-1:] or run.stdout.strip().splitlines()[-1:]}
         summary = json.loads(run.stdout.strip().splitlines()[-1])
-    return {"rallies": SIM_RALLIES, "latency_ms": summary["latency_ms"], "by_cause": summary["latency_ms_by_cause"]}
+    return {
+        "rallies": SIM_RALLIES,
+        "latency_ms": summary["latency_ms"],
+        "by_cause": summary["latency_ms_by_cause"],
+        "servo_correction_stages": summary["servo_correction_stages_ms"],
+    }
 
 
 CASES = [

@@ -57,7 +57,6 @@ class CorrectedStroke:
         self.t_end = float(traj.times[-1])
         # (to the hit, back to zero) quintics, each in force from its rise's start to the next one's
         self.blends: list[tuple[Quintic, Quintic]] = []
-        self.t_capture = 0.0  # capture time of the prediction behind the correction in force (0: none)
         cmd = traj.cmd
         self.strike = cmd.kind == "strike" and cmd.ball_id > 0
         if self.strike:
@@ -67,16 +66,14 @@ class CorrectedStroke:
             task = np.vstack([J[:3], perpendicular_basis(normal) @ J[3:]])
             self.gain = task.T @ np.linalg.inv(task @ task.T + cfg.damping**2 * np.eye(5))  # (7, 5)
 
-    @property
-    def applied_t(self) -> float:
-        return self.traj.applied_t
-
-    def offsets(self, t: np.ndarray, order: int = 0) -> np.ndarray:
-        """(n, 8): o [rad] and tau [s] (or their derivatives) at times t (n,) [s]."""
+    def offsets(self, t: np.ndarray, order: int = 0, blends: list | None = None) -> np.ndarray:
+        """(n, 8): o [rad] and tau [s] (or their derivatives) at times t (n,) [s], from the blends
+        in force (or from `blends`)."""
+        blends = self.blends if blends is None else blends
         t = np.atleast_1d(np.asarray(t, float))
         out = np.zeros((len(t), WIDTH))
-        for k, (rise, fall) in enumerate(self.blends):
-            until = self.blends[k + 1][0].t0 if k + 1 < len(self.blends) else np.inf
+        for k, (rise, fall) in enumerate(blends):
+            until = blends[k + 1][0].t0 if k + 1 < len(blends) else np.inf
             first = (t >= rise.t0) & (t <= rise.t1) & (t < until)
             second = (t > rise.t1) & (t <= fall.t1) & (t < until)
             if first.any():
@@ -85,10 +82,10 @@ class CorrectedStroke:
                 out[second] = fall.at(t[second], order)
         return out
 
-    def sample(self, t: np.ndarray) -> np.ndarray:
-        """Setpoints (n, 7) [rad] at times t (n,) [s]."""
+    def sample(self, t: np.ndarray, blends: list | None = None) -> np.ndarray:
+        """Setpoints (n, 7) [rad] at times t (n,) [s] (with `blends` instead of those in force)."""
         t = np.atleast_1d(np.asarray(t, float))
-        off = self.offsets(t)
+        off = self.offsets(t, blends=blends)
         return self.traj.sample(t - off[:, 7]) + off[:, :7]
 
     def at(self, t: float) -> np.ndarray:
@@ -110,7 +107,6 @@ class CorrectedStroke:
         if not self._within_limits(blend, now):
             return "limits"
         self._add(blend)
-        self.t_capture = pred.t_capture
         return ""
 
     def carry_over(self, previous: CorrectedStroke, t_from: float) -> None:
@@ -146,10 +142,7 @@ class CorrectedStroke:
         h = self.period_s
         ts = np.arange(now - 2.0 * h, blend[1].t1 + h, h)
         plain = self.traj.sample(ts)
-        kept = self.blends
-        self.blends = [*kept, blend]
-        corrected = self.sample(ts)
-        self.blends = kept
+        corrected = self.sample(ts, [*self.blends, blend])
         arm = self.arm
 
         def peak(q: np.ndarray) -> float:
