@@ -68,8 +68,9 @@ def _flow(p0, v0, w0, T, physics) -> np.ndarray:
     return np.array(_rollout(p0, v0, w0, T, physics)[0][:3])
 
 
-def _jacobian(p0, v0, w0, T, physics) -> np.ndarray:
-    base = _flow(p0, v0, w0, T, physics)
+def _jacobian(p0, v0, w0, T, physics, base: np.ndarray | None = None) -> np.ndarray:
+    """Finite-difference derivative of the position at T with respect to v0 (base: the flow at v0)."""
+    base = _flow(p0, v0, w0, T, physics) if base is None else base
     cols = []
     for k in range(3):
         dv = np.zeros(3)
@@ -78,28 +79,32 @@ def _jacobian(p0, v0, w0, T, physics) -> np.ndarray:
     return np.stack(cols, axis=1)
 
 
-def _shoot(p0, w0, target, T, physics, guess=None, jac=None) -> tuple[np.ndarray, np.ndarray]:
-    """v_out reaching `target` at time T, and the (Broyden-updated) fixed-T Jacobian there."""
+def _shoot(p0, w0, target, T, physics, guess=None, jac=None):
+    """v_out reaching `target` at time T, the (Broyden-updated) fixed-T Jacobian there, and the
+    rollout of v_out (final components, height at the net) so that no caller repeats it."""
     g = np.array([0.0, 0.0, -physics.ball.gravity_mps2])
     v = (target - p0 - 0.5 * g * T * T) / T if guess is None else np.array(guess, float)
     jac = _jacobian(p0, v, w0, T, physics) if jac is None else np.array(jac, float)
-    miss = _flow(p0, v, w0, T, physics) - target
+    flight = _rollout(p0, v, w0, T, physics)
+    miss = np.array(flight[0][:3]) - target
     for _ in range(SHOOT_MAX_ITER):
         if np.max(np.abs(miss)) < SHOOT_TOL_M:
-            return v, jac
+            return v, jac, flight
         step = -np.linalg.solve(jac, miss)
         v = v + step
-        new_miss = _flow(p0, v, w0, T, physics) - target
+        flight = _rollout(p0, v, w0, T, physics)
+        new_miss = np.array(flight[0][:3]) - target
         # Broyden's update keeps the Jacobian true along the step taken: superlinear convergence
         jac += np.outer(new_miss - miss - jac @ step, step) / (step @ step)
         miss = new_miss
     raise PlanningRefusal("no_solution", f"shooting did not converge for flight time {T:.3f} s")
 
 
-def _solution(p0, w0, v0, T, physics, j3=None) -> ReturnSolution:
-    s, z_net = _rollout(p0, v0, w0, T, physics)
+def _solution(p0, w0, v0, T, physics, j3, flight) -> ReturnSolution:
+    """The solution of the shot v0 with its rollout `flight` (None: without a fixed-T Jacobian yet)."""
+    s, z_net = flight
     clearance = float(z_net - physics.ball.radius_m - physics.table.net_height_m)
-    j3 = _jacobian(p0, v0, w0, T, physics) if j3 is None else j3
+    j3 = _jacobian(p0, v0, w0, T, physics, np.array(s[:3])) if j3 is None else j3
     v_land = np.array(s[3:6])
     if v_land[2] >= 0.0:
         raise PlanningRefusal("no_solution", "the ball would rise through the table at the landing point")
@@ -137,10 +142,11 @@ def solve_return(
     target = np.array([x, y, r])
     if flight_time_s is not None:
         if warm is not None and warm.flight_time_s == flight_time_s:
-            v0, j3 = _shoot(p0, w0, target, flight_time_s, physics, warm.v_out, warm.j3)
-            sol = _solution(p0, w0, v0, flight_time_s, physics, j3)
+            v0, j3, flight = _shoot(p0, w0, target, flight_time_s, physics, warm.v_out, warm.j3)
         else:
-            sol = _solution(p0, w0, _shoot(p0, w0, target, flight_time_s, physics)[0], flight_time_s, physics)
+            v0, _, flight = _shoot(p0, w0, target, flight_time_s, physics)
+            j3 = None  # a cold shot's Broyden Jacobian is true only along its steps: measure it at v0
+        sol = _solution(p0, w0, v0, flight_time_s, physics, j3, flight)
         if sol.net_clearance_m < 0.0:
             raise PlanningRefusal(
                 "net", f"a {flight_time_s:.3f} s return passes {-sol.net_clearance_m:.3f} m under the tape"
@@ -150,9 +156,8 @@ def solve_return(
     guess: list[np.ndarray] = [] if warm is None else [warm.v_out]
 
     def excess(T: float) -> float:
-        v0 = _shoot(p0, w0, target, T, physics, guess[-1] if guess else None)[0]
+        v0, _, (_, z_net) = _shoot(p0, w0, target, T, physics, guess[-1] if guess else None)
         guess.append(v0)
-        z_net = _rollout(p0, v0, w0, T, physics)[1]
         return float(z_net - r - physics.table.net_height_m - margin)
 
     t_lo, t_hi = flight_time_range_s
@@ -161,4 +166,5 @@ def solve_return(
         raise PlanningRefusal("net", f"no return within {t_hi:.2f} s clears the net by {margin:.3f} m")
     lo = excess(t_lo)
     T = t_lo if lo >= 0.0 else brentq(excess, t_lo, t_hi, xtol=1e-9)
-    return _solution(p0, w0, _shoot(p0, w0, target, T, physics, guess[-1])[0], T, physics)
+    v0, _, flight = _shoot(p0, w0, target, T, physics, guess[-1])
+    return _solution(p0, w0, v0, T, physics, None, flight)

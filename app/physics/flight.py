@@ -100,6 +100,26 @@ def event_time(s0: Components, s1: Components, h, index: int, target, iterations
     return sigma * h
 
 
+def event_state(s0: Components, tau, index: int, target, c: Coefficients):
+    """(tau, state) at an event found by event_time within the step from s0: the partial RK4
+    step to tau, with tau polished by one Newton step on that partial step itself, so the
+    event's component equals `target` to ~1e-10 at any step size (the cubic alone is off by
+    micrometres at a 50 ms step). Branch-free like event_time; index and target may be arrays
+    (per ball) when the components are."""
+    se = rk4_step(s0, tau, c)
+    if isinstance(index, int):
+        rate = se[index + 3]
+        if rate == 0.0:  # a grazing root: the cubic's answer stands
+            return tau, se
+        tau = tau - (se[index] - target) / rate
+        return tau, rk4_step(s0, tau, c)
+    value = np.where(index == IZ, se[IZ], se[IY])
+    rate = np.where(index == IZ, se[IZ + 3], se[IY + 3])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tau = np.where(rate != 0.0, tau - (value - target) / rate, tau)
+    return tau, rk4_step(s0, tau, c)
+
+
 def components(state: BallState) -> Components:
     """The state as nine Python floats."""
     return (*map(float, state.p), *map(float, state.v), *map(float, state.w))  # type: ignore[return-value]

@@ -17,7 +17,7 @@ from typing import Literal
 
 import numpy as np
 
-from app.physics.flight import IY, IZ, Coefficients, components, event_time, rk4_step, state_of
+from app.physics.flight import IY, IZ, Coefficients, components, event_state, event_time, rk4_step, state_of
 from app.physics.model import BallState, PhysicsParams
 from app.physics.table import bounce, hits_net, on_table
 
@@ -76,21 +76,22 @@ def fly(state: BallState, physics: PhysicsParams, stop: Stop) -> Flight:
     while t < t_end:
         h = min(physics.integration.dt_s, t_end - t)
         s1 = rk4_step(s, h, c)
-        tau, kind = math.inf, ""
+        tau, kind, index, target = math.inf, "", IZ, r
         if s[IZ] >= r > s1[IZ]:
             tau, kind = event_time(s, s1, h, IZ, r), "table"
         if s[IY] * s1[IY] < 0.0:
             tau_net = event_time(s, s1, h, IY, 0.0)
             if tau_net < tau:
-                tau, kind = tau_net, "net"
+                tau, kind, index, target = tau_net, "net", IY, 0.0
         if plane is not None and (s[IY] - plane) * (s1[IY] - plane) < 0.0:
             tau_plane = event_time(s, s1, h, IY, plane)
             if tau_plane < tau:
-                tau, kind = tau_plane, "plane"
+                tau, kind, index, target = tau_plane, "plane", IY, plane
         if not kind:
             s, t = s1, t + h
             continue
-        se, te = rk4_step(s, tau, c), t + tau
+        tau, se = event_state(s, tau, index, target, c)
+        te = t + tau
         if kind == "plane":
             return Flight("plane", state_of(te, se), tuple(bounces))
         if kind == "net":
@@ -230,7 +231,10 @@ def _handle_events(idx, a, b, t_start, masks, work: _Work, out: BatchFlight, sto
                 tk = event_time(a, b, h, IY, target)
                 earlier = mask & (tk < tau)
                 tau[earlier], kind[earlier] = tk[earlier], k
-    se = list(rk4_step(a, tau, c))  # fresh arrays: safe to edit in place
+    index = np.where(kind == 1, IZ, IY)
+    target = np.where(kind == 1, ball.radius_m, np.where(kind == 3, stop.plane_y or 0.0, 0.0))
+    tau, se_polished = event_state(a, tau, index, target, c)
+    se = list(se_polished)  # fresh arrays: safe to edit in place
     x, y, z = se[0], se[IY], se[IZ]
     code = _CODE
     finish = np.full(idx.size, -1)

@@ -79,14 +79,15 @@ class DwaEstimator:
     def _neighbours(self, xq: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         """Indices, distances (scaled) and bandwidth of the records in the kernel's reach."""
         s = self.settings
+        has_tail = len(self.x) > self.n_tree
         tail = np.arange(self.n_tree, len(self.x))
-        tail_d = np.sqrt(np.square(self.x[self.n_tree :] - xq).sum(axis=1)) if tail.size else np.zeros(0)
+        tail_d = np.sqrt(np.square(self.x[self.n_tree :] - xq).sum(axis=1)) if has_tail else tail
         if s.bandwidth == "knn":
             k = min(s.k_neighbours, len(self.x))
             if self.n_tree:
                 dist, idx = self.tree.query(xq, k=min(k, self.n_tree))
                 idx, dist = np.atleast_1d(idx), np.atleast_1d(dist)
-                if tail.size:  # merge the unindexed records (the tree's answer is already sorted)
+                if has_tail:  # merge the unindexed records (the tree's answer is already sorted)
                     idx, dist = np.append(idx, tail), np.append(dist, tail_d)
                     order = np.argsort(dist)[:k]
                     idx, dist = idx[order], dist[order]
@@ -100,32 +101,37 @@ class DwaEstimator:
 
     def estimate(self, q: np.ndarray) -> Estimate:
         s = self.settings
-        if len(self.x) == 0:
+        n, d = self.x.shape
+        if n == 0:
             return Estimate(np.zeros(2), 0.0, 0)
         xq = np.asarray(q, float) / self.scale
         idx, dist, bandwidth = self._neighbours(xq)
-        weights = np.maximum(1.0 - (dist / bandwidth) ** 3, 0.0) ** 3  # tricube, zero from u = 1 on
+        u = dist / bandwidth
+        weights = np.maximum(1.0 - u * u * u, 0.0)
+        weights = weights * weights * weights  # tricube, zero from u = 1 on
         if s.half_life > 0.0:
-            weights = weights * 0.5 ** ((len(self.x) - 1 - idx) / s.half_life)
-        total = weights.sum()
+            weights = weights * np.exp2((idx - (n - 1)) / s.half_life)
+        total = float(weights.sum())
         if total <= 0.0:
             fallback = self.r.mean(axis=0) if s.fallback == "global_mean" else np.zeros(2)
             return Estimate(fallback, 0.0, 0)
-        n_eff = total**2 / float(weights @ weights)
+        n_eff = total * total / float(weights @ weights)
         confidence = n_eff / (n_eff + s.confidence_half)
         r = self.r[idx]
-        mean = weights @ r / total
-        if s.order == 0 or idx.size <= self.x.shape[1] + 1:
-            return Estimate(mean, confidence, int(idx.size))
-        # locally weighted least squares: r ~ a + B (x - xq); a is the estimate at xq
-        design = np.empty((idx.size, self.x.shape[1] + 1))
-        design[:, 0] = 1.0
-        design[:, 1:] = self.x[idx] - xq
-        wd = design * weights[:, None]
-        gram = design.T @ wd
+        if s.order == 0 or idx.size <= d + 1:
+            return Estimate(weights @ r / total, confidence, int(idx.size))
+        # locally weighted least squares: r ~ a + B (x - xq); a is the estimate at xq. One product
+        # of [1, x - xq, r] with its weighted self holds the gram, its right-hand side and the mean.
+        rows = np.empty((idx.size, d + 3))
+        rows[:, 0] = 1.0
+        np.subtract(self.x[idx], xq, out=rows[:, 1 : d + 1])
+        rows[:, d + 1 :] = r
+        moments = rows.T @ (rows * weights[:, None])
+        mean = moments[0, d + 1 :] / total
+        gram = moments[: d + 1, : d + 1]
         gram[self._slopes] += s.ridge * total
         try:
-            local = np.linalg.solve(gram, wd.T @ r)[0]
+            local = np.linalg.solve(gram, moments[: d + 1, d + 1 :])[0]
         except np.linalg.LinAlgError:
             return Estimate(mean, confidence, int(idx.size))
         used = r if weights.min() > 0.0 else r[weights > 0.0]

@@ -129,6 +129,67 @@ class Learner:
         return self.estimator.estimate(q)
 
 
+def law_matrix(law: Law, dt_re: float, jacobian: np.ndarray, cfg: LearningConfig) -> np.ndarray:
+    """The (3, 2) map M of a law: dV_out = M dP^ for an estimated landing residual dP^ (x, y) [m]."""
+    m = np.zeros((3, 2))
+    if law == "y":
+        m[1, 1] = -cfg.k_vy / dt_re
+    elif law == "xy":
+        direction = np.array([0.0, cfg.k_vy, cfg.k_vz])
+        effect = float(jacobian[1] @ direction)  # landing y per unit step along direction
+        if abs(effect) >= 1e-9:
+            m[:, 1] = -direction / effect
+    elif law == "full":
+        m = -cfg.k_full * np.linalg.pinv(jacobian)
+    return m
+
+
+class Corrector:
+    """dV_out [m/s] that cancels an estimated landing residual dp (x, y) [m], for one return.
+
+    For xy and full, `landing_of(dv)` (the nominal landing point of V_out + dv, None if it
+    does not land) lets the step be refined by Gauss-Newton with the same law matrix towards
+    the aim (the target minus dp), so a residual of tens of centimetres is cancelled as exactly
+    as a small one. Each refinement starts from the last one's answer and where it landed, so
+    a fixed point that asks for nearly the same correction again costs one landing, not three.
+    """
+
+    def __init__(
+        self,
+        law: Law,
+        dt_re: float,
+        jacobian: np.ndarray,
+        cfg: LearningConfig,
+        landing_of: Callable[[np.ndarray], np.ndarray | None] | None = None,
+    ) -> None:
+        self.law = law
+        self.m = law_matrix(law, dt_re, jacobian, cfg)
+        self.landing_of = landing_of if law in ("xy", "full") else None
+        self._last: tuple[np.ndarray, np.ndarray] | None = None  # a refined dv and its landing point
+
+    def __call__(self, dp: np.ndarray, aim_xy: np.ndarray | None = None) -> np.ndarray:
+        if self.landing_of is None or aim_xy is None:
+            return self.m @ dp
+        if self._last is None:
+            dv = self.m @ dp
+            landed = self.landing_of(dv)
+        else:
+            dv, landed = self._last
+        for _ in range(REFINE_ITERATIONS):
+            if landed is None:
+                return dv
+            miss = landed - aim_xy
+            if self.law == "xy":
+                miss = np.array([0.0, miss[1]])
+            if np.max(np.abs(miss)) < REFINE_TOL_M:
+                break
+            dv = dv + self.m @ miss
+            landed = self.landing_of(dv)
+        if landed is not None:
+            self._last = (dv, landed)
+        return dv
+
+
 def correction(
     law: Law,
     dp: np.ndarray,
@@ -138,42 +199,5 @@ def correction(
     landing_of: Callable[[np.ndarray], np.ndarray | None] | None = None,
     aim_xy: np.ndarray | None = None,
 ) -> np.ndarray:
-    """dV_out [m/s] that cancels the estimated landing residual dp (x, y) [m].
-
-    For xy and full, `landing_of(dv)` (the nominal landing point of V_out + dv) and `aim_xy`
-    (the target minus dp) let the step be refined by Gauss-Newton with the same Jacobian, so a
-    residual of tens of centimetres is cancelled as exactly as a small one.
-    """
-    if law == "none":
-        return np.zeros(3)
-    if law == "y":
-        return np.array([0.0, -cfg.k_vy * dp[1] / dt_re, 0.0])
-    if law == "xy":
-        direction = np.array([0.0, cfg.k_vy, cfg.k_vz])
-        effect = float(jacobian[1] @ direction)  # landing y per unit step along direction
-        if abs(effect) < 1e-9:
-            return np.zeros(3)
-
-        def step(miss: np.ndarray) -> np.ndarray:
-            return -miss[1] / effect * direction
-
-    else:
-        pinv = np.linalg.pinv(jacobian)
-
-        def step(miss: np.ndarray) -> np.ndarray:
-            return -cfg.k_full * (pinv @ miss)
-
-    dv = step(dp)
-    if landing_of is None or aim_xy is None:
-        return dv
-    for _ in range(REFINE_ITERATIONS):
-        landed = landing_of(dv)
-        if landed is None:
-            break
-        miss = landed - aim_xy
-        if law == "xy":
-            miss = np.array([0.0, miss[1]])
-        if np.max(np.abs(miss)) < REFINE_TOL_M:
-            break
-        dv = dv + step(miss)
-    return dv
+    """dV_out [m/s] that cancels the estimated landing residual dp (x, y) [m] (one Corrector call)."""
+    return Corrector(law, dt_re, jacobian, cfg, landing_of)(dp, aim_xy)

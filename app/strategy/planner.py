@@ -30,7 +30,7 @@ from app.strategy.designation import (
     to_world,
 )
 from app.strategy.dwa import Estimate
-from app.strategy.learning import Learner, LearningConfig, correction, query
+from app.strategy.learning import Corrector, Learner, LearningConfig, query
 from app.strategy.memory import ReturnRecord
 from app.strategy.region import CID_MIN, LandingRegion, RegionConfig
 
@@ -139,20 +139,21 @@ class Planner:
                 else {"net_clearance_m": mode.net_clearance_m}
             )
             w_out, dv = np.zeros(3), np.zeros(3)
-            sol, racket = None, None  # each round starts from the last one's answers
+            sol, fit = None, None  # each round starts from the last one's answers
             estimate, q = (
                 Estimate(np.zeros(2), 0.0, 0),
                 query(p_rein.p, p_rein.v, p_rein.w, target_xy, dv, self.cfg.learning),
             )
             for rounds in range(CORRECTION_ROUNDS + 1):
-                settled = self._settle_spin(p_rein, target_xy, free, w_out, dv, sol, racket)
+                settled = self._settle_spin(p_rein, target_xy, free, w_out, dv, sol, fit)
                 if settled is None:
                     return Refusal("no_solution", "the outgoing spin and the racket did not settle")
-                sol, racket, w_out = settled
+                sol, fit = settled
+                w_out = fit.w_out
                 if rounds == CORRECTION_ROUNDS or law == "none":
                     break
                 estimate, dv, q = self._compensate(law, p_rein, sol, w_out, target_xy, dv)
-            return Plan(cid, target_yz, target_xy, sol.v_out, dv, racket, sol, estimate, q)
+            return Plan(cid, target_yz, target_xy, sol.v_out, dv, fit.command, sol, estimate, q)
         except PlanningRefusal as refusal:
             return Refusal(refusal.reason, refusal.detail)
 
@@ -175,18 +176,15 @@ class Planner:
             residual_xy=np.asarray(observed_xy, float) - expected,
         )
 
-    def _settle_spin(self, p_rein: BallState, target_xy, free: dict, w_out: np.ndarray, dv: np.ndarray, sol, racket):
-        """The nominal solution, R_h for V_out + dv, and the outgoing spin, at their fixed point
-        (from sol and racket: a previous round's, or None)."""
+    def _settle_spin(self, p_rein: BallState, target_xy, free: dict, w_out: np.ndarray, dv: np.ndarray, sol, fit):
+        """The nominal solution and R_h for V_out + dv (with the outgoing spin it gives), at
+        their fixed point (from sol and fit: a previous round's, or None)."""
         for _ in range(SPIN_ITERATIONS):
             sol = solve_return(p_rein.p, target_xy, self.physics, w_out=w_out, warm=sol, **free)
-            racket = solve_racket(
-                p_rein.v, p_rein.w, sol.v_out + dv, self.physics.racket, self.physics.ball, guess=racket
-            )
-            w_new = hit(p_rein.v, p_rein.w, racket, self.physics.racket, self.physics.ball)[1]
-            if np.max(np.abs(w_new - w_out)) < SPIN_TOL_RADPS:
-                return sol, racket, w_new
-            w_out = w_new
+            fit = solve_racket(p_rein.v, p_rein.w, sol.v_out + dv, self.physics.racket, self.physics.ball, guess=fit)
+            if np.max(np.abs(fit.w_out - w_out)) < SPIN_TOL_RADPS:
+                return sol, fit
+            w_out = fit.w_out
         return None
 
     def _compensate(self, law, p_rein: BallState, sol: ReturnSolution, w_out, target_xy, dv):
@@ -197,6 +195,7 @@ class Planner:
             flight = landing(BallState(p_rein.t, p_rein.p, sol.v_out + step, w_out), self.physics)
             return flight.state.p[:2] if flight.end in ("landed", "off_table") else None
 
+        corrector = Corrector(law, sol.flight_time_s, sol.jacobian, learn, landing_of)
         for _ in range(CORRECTION_ITERATIONS if learn.use_correction else 1):
             q = query(p_rein.p, p_rein.v, p_rein.w, target_xy, dv, learn)
             estimate = self.learner.estimate(q) if self.learner is not None else Estimate(np.zeros(2), 0.0, 0)
@@ -206,8 +205,7 @@ class Planner:
                     np.zeros(3),
                     query(p_rein.p, p_rein.v, p_rein.w, target_xy, np.zeros(3), learn),
                 )
-            aim = target_xy - estimate.dp
-            new = correction(law, estimate.dp, sol.flight_time_s, sol.jacobian, learn, landing_of, aim)
+            new = corrector(estimate.dp, target_xy - estimate.dp)
             if not learn.use_correction or np.max(np.abs(new - dv)) < DV_TOL_MPS:
                 return estimate, new, q
             dv = dv + CORRECTION_DAMPING * (new - dv)

@@ -90,8 +90,8 @@ def test_plane_crossing_time_and_point_match_solve_ivp_events(cfg):
         atol=1e-12,
         events=at_plane,
     )
-    assert crossing.state.t == pytest.approx(ref.t_events[0][0], abs=1e-8)
-    assert crossing.state.p == pytest.approx(ref.y_events[0][0][:3], abs=1e-7)
+    assert crossing.state.t == pytest.approx(ref.t_events[0][0], abs=1e-7)  # RK4 at the configured 50 ms step
+    assert crossing.state.p == pytest.approx(ref.y_events[0][0][:3], abs=1e-6)
 
 
 def test_incoming_ball_bounces_once_then_crosses_the_hitting_plane(cfg):

@@ -22,7 +22,7 @@ def test_inverse_then_forward_gives_back_the_wanted_velocity(cfg):
     for _ in range(200):
         v_in, w_in = incoming(rng)
         v_out = np.array([rng.normal(0, 0.6), rng.uniform(3, 9), rng.uniform(0.5, 3.0)])
-        racket = solve_racket(v_in, w_in, v_out, cfg.physics.racket, cfg.physics.ball)
+        racket = solve_racket(v_in, w_in, v_out, cfg.physics.racket, cfg.physics.ball).command
         assert np.linalg.norm(racket.normal) == pytest.approx(1.0)
         got, _ = hit(v_in, w_in, racket, cfg.physics.racket, cfg.physics.ball)
         worst = max(worst, float(np.abs(got - v_out).max()))
@@ -37,9 +37,30 @@ def test_forward_then_inverse_recovers_the_racket(cfg):
         n /= np.linalg.norm(n)
         racket = RacketCommand(normal=n, velocity=rng.uniform(0.5, 4.0) * n)
         v_out, _ = hit(v_in, w_in, racket, cfg.physics.racket, cfg.physics.ball)
-        again = solve_racket(v_in, w_in, v_out, cfg.physics.racket, cfg.physics.ball)
+        again = solve_racket(v_in, w_in, v_out, cfg.physics.racket, cfg.physics.ball).command
         assert again.normal == pytest.approx(n, abs=1e-7)
         assert again.velocity == pytest.approx(racket.velocity, abs=1e-6)
+
+
+def test_a_warm_start_solves_a_nearby_problem_without_finite_differences(cfg, monkeypatch):
+    import app.physics.racket as racket_module
+
+    rng = np.random.default_rng(3)
+    v_in, w_in = incoming(rng)
+    v_out = np.array([0.2, 5.0, 1.5])
+    params, ball = cfg.physics.racket, cfg.physics.ball
+    first = solve_racket(v_in, w_in, v_out, params, ball)
+    nearby = v_out + np.array([0.01, -0.03, 0.02])
+    calls = []
+    real_hit = racket_module.hit
+    monkeypatch.setattr(racket_module, "hit", lambda *a: calls.append(1) or real_hit(*a))
+    cold = solve_racket(v_in, w_in, nearby, params, ball)
+    n_cold = len(calls)
+    warm = solve_racket(v_in, w_in, nearby, params, ball, guess=first)
+    assert len(calls) - n_cold <= n_cold - 3  # no finite differences (3 calls), and no more steps
+    assert warm.command.normal == pytest.approx(cold.command.normal, abs=1e-7)
+    assert warm.command.velocity == pytest.approx(cold.command.velocity, abs=1e-6)
+    assert warm.w_out == pytest.approx(hit(v_in, w_in, warm.command, params, ball)[1])
 
 
 def test_the_rubber_restitution_falls_with_impact_speed(cfg):

@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.strategy.learning import Learner, correction
+from app.strategy.learning import Corrector, Learner, correction
 from app.strategy.memory import Memory
 from tests.strategy.test_memory import record
 
@@ -43,6 +43,28 @@ def test_gauss_newton_refinement_cancels_a_nonlinear_landing_map(cfg):
     aim = np.array([0.0, 0.45]) - np.array([0.0, 0.3])
     dv = correction("full", np.array([0.0, 0.3]), 0.5, J, cfg.strategy.learning, landing_of, aim)
     assert landing_of(dv) == pytest.approx(aim, abs=1e-4)
+
+
+def test_a_corrector_asked_again_starts_from_its_last_answer_and_gives_the_cold_one(cfg):
+    calls = []
+
+    def landing_of(dv):
+        calls.append(1)
+        lin = J @ dv
+        return np.array([0.0, 0.45]) + lin + np.array([0.0, 0.3 * lin[1] ** 2])
+
+    learn = cfg.strategy.learning
+    warm = Corrector("full", 0.5, J, learn, landing_of)
+    warm(np.array([0.0, 0.3]), np.array([0.0, 0.15]))
+    n_first = len(calls)
+    dp = np.array([0.01, 0.29])  # the next fixed-point iteration asks for nearly the same
+    aim = np.array([0.0, 0.45]) - dp
+    again = warm(dp, aim)
+    n_again = len(calls) - n_first
+    cold = Corrector("full", 0.5, J, learn, landing_of)(dp, aim)
+    assert n_again < n_first
+    assert again == pytest.approx(cold, abs=1e-3)
+    assert landing_of(again) == pytest.approx(aim, abs=1e-4)
 
 
 def test_the_learner_standardises_and_learns_from_every_new_record(cfg):
