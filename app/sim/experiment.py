@@ -102,6 +102,8 @@ class Session:
             return  # into the net: no landing point to learn from
         if out.landed_xy[1] > 0.0:  # the statistics are of returns that crossed the net (misses: hit rate)
             cond.landed_yz.append(self.cfg.frames.landing.from_world([*out.landed_xy, 0.0])[1:])
+        if not out.on_opponent_half:
+            return  # the landing cameras see the table's far half, as the tracker's landing events do
         record = self.planner.record(seen, plan, out.observed_xy)
         if record is not None:
             self.learner.add(record)

@@ -78,3 +78,32 @@ def test_the_experiment_can_perceive_p_rein_through_the_real_tracker(shared_data
             errors.append(np.hypot(*(seen.p - true.p)[[0, 2]]))
     assert len(errors) >= 15
     assert np.median(errors) < 0.03  # the tracker's prediction 150 ms ahead, matched world
+
+
+@pytest.mark.usefixtures("shared_data")
+def test_only_returns_landing_on_the_far_half_are_learned_from(shared_data, monkeypatch):
+    """The landing cameras (and the tracker's landing events) see the opponent's half only: a
+    return off the table or on the robot's own half leaves no record, since its 'residual' of
+    metres would be read as a smooth landing error by the estimator."""
+    import numpy as np
+
+    from app.sim.experiment import Condition, Session
+    from app.sim.world import Outcome, World
+
+    cfg = load_config([config_dir() / "scenarios" / "paper.toml"])
+    balls = load_ball_states(shared_data / cfg.sim.ball_states).towards_robot()
+    session = Session(cfg, balls, cfg.physics, seed=2)
+    cond = Condition(np.array([1.6, 0.4]))
+    outcomes = iter(
+        [
+            Outcome("off_table", np.array([0.2, 1.9]), np.array([0.2, 1.9])),  # long, past the end line
+            Outcome("off_table", np.array([0.1, -2.3]), np.array([0.1, -2.3])),  # back over the robot
+            Outcome("landed", np.array([0.0, -0.4]), np.array([0.0, -0.4])),  # on its own half
+            Outcome("landed", np.array([0.05, 0.5]), np.array([0.05, 0.5])),  # a real landing
+        ]
+    )
+    monkeypatch.setattr(World, "execute", lambda self, true, racket, rng: next(outcomes))
+    for _ in range(4):
+        session.play("none", cond)
+    assert cond.attempts == 4
+    assert len(session.learner.memory) == 1
