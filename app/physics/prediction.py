@@ -16,6 +16,10 @@ def plane_crossing(
     return flight.state if flight.end == "plane" else None
 
 
-def landing(state: BallState, physics: PhysicsParams) -> Flight:
-    """Flight of a returned ball up to its first table contact ("landed"), or how it failed."""
-    return fly(state, physics, Stop(plane_y=None, bounces_allowed=0))
+def landing(state: BallState, physics: PhysicsParams, through_net: bool = False) -> Flight:
+    """Flight of a returned ball up to its first table contact ("landed"), or how it failed.
+
+    through_net: ignore the net, so the point where the ball meets the table's plane is a
+    smooth function of the stroke even for one the net would stop (the learning's residuals
+    and the law's refinement are defined on that map)."""
+    return fly(state, physics, Stop(plane_y=None, bounces_allowed=0, net=not through_net))

@@ -38,6 +38,7 @@ class Stop:
     plane_y: float | None = None
     bounces_allowed: int = 0
     until_t: float | None = None  # end with "time" at this time [s] (a tracker's next frame)
+    net: bool = True  # False: fly through the net (the model's smooth map to the table plane)
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,7 @@ def fly(state: BallState, physics: PhysicsParams, stop: Stop) -> Flight:
         tau, kind, index, target = math.inf, "", IZ, r
         if s[IZ] >= r > s1[IZ]:
             tau, kind = event_time(s, s1, h, IZ, r), "table"
-        if s[IY] * s1[IY] < 0.0:
+        if stop.net and s[IY] * s1[IY] < 0.0:
             tau_net = event_time(s, s1, h, IY, 0.0)
             if tau_net < tau:
                 tau, kind, index, target = tau_net, "net", IY, 0.0

@@ -87,10 +87,13 @@ class Refusal:
 
 
 def nominal_landing(p_rein: BallState, racket: RacketCommand, physics: PhysicsParams) -> np.ndarray | None:
-    """Where the nominal model lands the perceived ball struck with `racket` (world x, y) [m]."""
+    """Where the nominal model takes the perceived ball struck with `racket` to the table's
+    plane (world x, y) [m], through the net if it is in the way: a compensated stroke often
+    passes under the tape in the nominal model and over it in the world, and its residual
+    must be learned like any other (None: it never comes down to the table's height)."""
     v_out, w_out = hit(p_rein.v, p_rein.w, racket, physics.racket, physics.ball)
-    flight = landing(BallState(p_rein.t, p_rein.p, v_out, w_out), physics)
-    return flight.state.p[:2] if flight.end == "landed" else None
+    flight = landing(BallState(p_rein.t, p_rein.p, v_out, w_out), physics, through_net=True)
+    return flight.state.p[:2] if flight.end in ("landed", "off_table") else None
 
 
 class Planner:
@@ -160,7 +163,7 @@ class Planner:
     def record(self, p_rein: BallState, plan: Plan, observed_xy: np.ndarray) -> ReturnRecord | None:
         """The memory record of an executed plan whose landing was observed at observed_xy [m]:
         the residual of the nominal model for the command actually sent (None if that
-        command would not even reach the table in the nominal model)."""
+        command never comes down to the table's height in the nominal model)."""
         expected = nominal_landing(p_rein, plan.racket, self.physics)
         if expected is None:
             return None
@@ -192,7 +195,7 @@ class Planner:
         learn = self.cfg.learning
 
         def landing_of(step: np.ndarray) -> np.ndarray | None:
-            flight = landing(BallState(p_rein.t, p_rein.p, sol.v_out + step, w_out), self.physics)
+            flight = landing(BallState(p_rein.t, p_rein.p, sol.v_out + step, w_out), self.physics, through_net=True)
             return flight.state.p[:2] if flight.end in ("landed", "off_table") else None
 
         corrector = Corrector(law, sol.flight_time_s, sol.jacobian, learn, landing_of)

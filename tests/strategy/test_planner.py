@@ -37,3 +37,24 @@ def test_an_unplayable_ball_is_refused_with_a_reason(cfg):
     refusal = planner.plan(low, cfg.mode)
     assert isinstance(refusal, Refusal) and refusal.reason == "below_table"
     assert isinstance(planner.plan(P_REIN, cfg.mode, cid=0.1), Refusal)
+
+
+def test_a_stroke_the_nominal_net_would_stop_still_has_a_residual_to_learn(cfg):
+    """A compensated stroke often passes under the tape in the nominal model and over it in the
+    world: its record must exist, or the memory only learns the strokes that clear the net."""
+    from app.physics.prediction import landing
+    from app.physics.racket import RacketCommand, hit
+
+    planner = Planner(cfg.strategy, cfg.physics, cfg.frames.landing)
+    plan = planner.plan(P_REIN, cfg.mode)
+    n = plan.racket.normal + np.array([0.0, 0.0, -0.2])  # the face closed: a low return
+    n /= np.linalg.norm(n)
+    low = RacketCommand(normal=n, velocity=plan.racket.speed * n)
+    v_out, w_out = hit(P_REIN.v, P_REIN.w, low, cfg.physics.racket, cfg.physics.ball)
+    assert landing(BallState(P_REIN.t, P_REIN.p, v_out, w_out), cfg.physics).end == "net"
+    through = landing(BallState(P_REIN.t, P_REIN.p, v_out, w_out), cfg.physics, through_net=True)
+    assert through.end == "landed" and through.state.p[1] > 0.0
+    low_plan = Plan(**{**plan.__dict__, "racket": low})
+    record = planner.record(P_REIN, low_plan, np.array([0.0, 0.5]))
+    assert record is not None
+    assert record.residual_xy == pytest.approx(np.array([0.0, 0.5]) - through.state.p[:2])
