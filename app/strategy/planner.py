@@ -38,10 +38,11 @@ if TYPE_CHECKING:
     from app.config.sections import ModeConfig
 
 # V_out depends on the outgoing spin (through R_h), which depends on V_out: a fixed point;
-# the correction is computed on the settled solution, then the spin settled again around it
+# the correction is computed on the settled solution, then the spin settled again around it (a second
+# correction round changed no figure of the experiment: it converged at once on half of the plans)
 SPIN_ITERATIONS = 30
 SPIN_TOL_RADPS = 0.05  # k_m dw v T^2 / 2: moves a landing point by about 0.2 mm
-CORRECTION_ROUNDS = 2
+CORRECTION_ROUNDS = 1
 DV_TOL_MPS = 1e-3
 CORRECTION_ITERATIONS = 12  # damped fixed point of dV_out and the estimate at q(dV_out)
 CORRECTION_DAMPING = 0.5
