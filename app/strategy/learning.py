@@ -188,16 +188,3 @@ class Corrector:
         if landed is not None:
             self._last = (dv, landed)
         return dv
-
-
-def correction(
-    law: Law,
-    dp: np.ndarray,
-    dt_re: float,
-    jacobian: np.ndarray,
-    cfg: LearningConfig,
-    landing_of: Callable[[np.ndarray], np.ndarray | None] | None = None,
-    aim_xy: np.ndarray | None = None,
-) -> np.ndarray:
-    """dV_out [m/s] that cancels the estimated landing residual dp (x, y) [m] (one Corrector call)."""
-    return Corrector(law, dt_re, jacobian, cfg, landing_of)(dp, aim_xy)

@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.strategy.learning import Corrector, Learner, correction
+from app.strategy.learning import Corrector, Learner
 from app.strategy.memory import Memory
 from tests.strategy.test_memory import record
 
@@ -15,23 +15,23 @@ J = np.array([[0.6, 0.02, 0.0], [0.01, 0.55, 0.25]])  # d(landing x, y) / d V_ou
 
 
 def test_the_y_law_is_the_papers(cfg):
-    dv = correction("y", np.array([0.05, 0.2]), 0.5, J, cfg.strategy.learning)
+    dv = Corrector("y", 0.5, J, cfg.strategy.learning)(np.array([0.05, 0.2]))
     assert dv == pytest.approx([0.0, -cfg.strategy.learning.k_vy * 0.2 / 0.5, 0.0])
 
 
 def test_no_law_no_correction(cfg):
-    assert correction("none", np.array([0.3, 0.3]), 0.5, J, cfg.strategy.learning) == pytest.approx(np.zeros(3))
+    assert Corrector("none", 0.5, J, cfg.strategy.learning)(np.array([0.3, 0.3])) == pytest.approx(np.zeros(3))
 
 
 def test_the_xy_law_moves_v_y_and_v_z_in_ratio_and_cancels_the_y_error_through_j(cfg):
     learn = cfg.strategy.learning
-    dv = correction("xy", np.array([0.05, 0.2]), 0.5, J, learn)
+    dv = Corrector("xy", 0.5, J, learn)(np.array([0.05, 0.2]))
     assert dv[0] == 0.0 and dv[2] / dv[1] == pytest.approx(learn.k_vz / learn.k_vy)
     assert (J @ dv)[1] == pytest.approx(-0.2)
 
 
 def test_the_full_law_cancels_both_axes_through_j(cfg):
-    dv = correction("full", np.array([0.05, 0.2]), 0.5, J, replace(cfg.strategy.learning, k_full=1.0))
+    dv = Corrector("full", 0.5, J, replace(cfg.strategy.learning, k_full=1.0))(np.array([0.05, 0.2]))
     assert J @ dv == pytest.approx([-0.05, -0.2])
 
 
@@ -41,7 +41,7 @@ def test_gauss_newton_refinement_cancels_a_nonlinear_landing_map(cfg):
         return np.array([0.0, 0.45]) + lin + np.array([0.0, 0.3 * lin[1] ** 2])
 
     aim = np.array([0.0, 0.45]) - np.array([0.0, 0.3])
-    dv = correction("full", np.array([0.0, 0.3]), 0.5, J, cfg.strategy.learning, landing_of, aim)
+    dv = Corrector("full", 0.5, J, cfg.strategy.learning, landing_of)(np.array([0.0, 0.3]), aim)
     assert landing_of(dv) == pytest.approx(aim, abs=1e-4)
 
 
