@@ -183,12 +183,20 @@ class Planner:
     def _settle_spin(self, p_rein: BallState, target_xy, free: dict, w_out: np.ndarray, dv: np.ndarray, sol, fit):
         """The nominal solution and R_h for V_out + dv (with the outgoing spin it gives), at
         their fixed point (from sol and fit: a previous round's, or None)."""
+        last = None  # the previous spin and its change: a secant step (Anderson, one deep)
         for _ in range(SPIN_ITERATIONS):
             sol = solve_return(p_rein.p, target_xy, self.physics, w_out=w_out, warm=sol, **free)
             fit = solve_racket(p_rein.v, p_rein.w, sol.v_out + dv, self.physics.racket, self.physics.ball, guess=fit)
-            if np.max(np.abs(fit.w_out - w_out)) < SPIN_TOL_RADPS:
+            change = fit.w_out - w_out
+            if np.max(np.abs(change)) < SPIN_TOL_RADPS:
                 return sol, fit
-            w_out = fit.w_out
+            step = change
+            if last is not None and np.any(change != last[1]):
+                d_w, d_change = w_out - last[0], change - last[1]
+                gamma = float(change @ d_change) / float(d_change @ d_change)
+                step = change - gamma * (d_w + d_change)
+            last = (w_out, change)
+            w_out = w_out + step
         return None
 
     def _compensate(self, law, p_rein: BallState, sol: ReturnSolution, w_out, target_xy, dv):
