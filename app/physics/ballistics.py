@@ -24,7 +24,7 @@ from app.physics.model import PhysicsParams
 from app.physics.table import on_table
 
 FD_STEP_MPS = 1e-5  # finite-difference step of the shooting Jacobian [m/s]
-SHOOT_TOL_M = 1e-9  # landing point reached to this [m]
+SHOOT_TOL_M = 1e-6  # landing point reached to this [m]: below the integrator's own 5e-6 m
 SHOOT_MAX_ITER = 30
 
 

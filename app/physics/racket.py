@@ -70,7 +70,7 @@ def solve_racket(
     v_out: np.ndarray,
     params: RacketParams,
     ball: BallParams,
-    tol_mps: float = 1e-7,
+    tol_mps: float = 1e-6,
     guess: RacketFit | None = None,
 ) -> RacketFit:
     """Racket normal and velocity (along the normal) that turn (v_in, w_in) into v_out.
