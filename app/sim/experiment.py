@@ -18,7 +18,7 @@ from app.sim.ball_states import BallStates
 from app.sim.world import World
 from app.strategy.learning import Learner
 from app.strategy.memory import Memory
-from app.strategy.planner import Planner, Refusal
+from app.strategy.planner import Planner, Refusal, as_planned
 from app.tracking.filter import BallTracker
 
 
@@ -77,11 +77,14 @@ class Session:
                 return start, true
 
     def _perceive(self, start: BallState, true: BallState) -> BallState | None:
+        """P_rein as the planner takes it on the robot (the spin estimate only with use_spin_estimate)."""
         if self.cfg.world.perception == "noise":
-            return self.world.perceive(true, self.rng)
-        tracker = BallTracker(self.planning, self.cfg.tracker)  # the robot's tracker runs its own model
-        hit = self.cfg.hitting
-        return self.world.track(start, true, tracker, hit.plane_y_m, hit.bounces_allowed, self.rng)
+            seen = self.world.perceive(true, self.rng)
+        else:
+            tracker = BallTracker(self.planning, self.cfg.tracker)  # the robot's tracker runs its own model
+            hit = self.cfg.hitting
+            seen = self.world.track(start, true, tracker, hit.plane_y_m, hit.bounces_allowed, self.rng)
+        return None if seen is None else as_planned(seen, self.cfg.strategy.use_spin_estimate)
 
     def play(self, law: str, cond: Condition) -> None:
         """One return under `law`, recorded in `cond` and (if it was observed) in the memory."""

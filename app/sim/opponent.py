@@ -10,7 +10,7 @@ from app.physics.model import BallState
 from app.sim.ball_states import load_ball_states, shared_data_dir
 from app.sim.stub import reachable_serves
 from app.sim.world import true_physics
-from app.strategy.planner import Planner, Refusal
+from app.strategy.planner import Planner, Refusal, as_planned
 
 
 def opponent_balls(cfg: Config, arm: ArmModel, rng: np.random.Generator) -> list[BallState]:
@@ -24,8 +24,7 @@ def opponent_balls(cfg: Config, arm: ArmModel, rng: np.random.Generator) -> list
     planner = Planner(cfg.strategy, cfg.physics, cfg.frames.landing)
 
     def plan_return(p_rein: BallState):  # as the strategy service will: with the spin if it plans with the tracker's
-        w = p_rein.w if cfg.strategy.use_spin_estimate else np.zeros(3)
-        plan = planner.plan(BallState(p_rein.t, p_rein.p, p_rein.v, w), cfg.mode)
+        plan = planner.plan(as_planned(p_rein, cfg.strategy.use_spin_estimate), cfg.mode)
         return None if isinstance(plan, Refusal) else plan.racket
 
     return reachable_serves(

@@ -44,7 +44,6 @@ class WorldConfig:
     plan_lead_s: float = param(gt=0.0, le=1.0)  # the plan is made this long before the hit (tracker) [s]
     perception_sigma_p_m: float = param(ge=0.0, le=0.1)  # noise on the perceived P_rein position
     perception_sigma_v_mps: float = param(ge=0.0, le=1.0)  # noise on the perceived velocity
-    perceive_spin: bool  # the tracker estimates spin (else the planner sees none)
     perception_sigma_w_radps: float = param(ge=0.0, le=200.0)  # noise on the spin estimate
     motion_sigma_speed: float = param(ge=0.0, le=0.5)  # relative noise on the racket speed
     motion_sigma_attitude_deg: float = param(ge=0.0, le=10.0)  # noise on the racket attitude
@@ -101,11 +100,12 @@ class World:
         return plane_crossing(state, self.physics, plane_y, bounces_allowed)
 
     def perceive(self, true_state: BallState, rng: np.random.Generator) -> BallState:
-        """The tracker's P_rein: the true state with perception noise (spin only if estimated)."""
+        """The tracker's P_rein: the true state with perception noise, spin included (whether the
+        planner uses it is strategy.use_spin_estimate, as on the robot)."""
         c = self.cfg
         p = true_state.p + rng.normal(0.0, c.perception_sigma_p_m, 3) * np.array([1.0, 0.0, 1.0])
         v = true_state.v + rng.normal(0.0, c.perception_sigma_v_mps, 3)
-        w = true_state.w + rng.normal(0.0, c.perception_sigma_w_radps, 3) if c.perceive_spin else np.zeros(3)
+        w = true_state.w + rng.normal(0.0, c.perception_sigma_w_radps, 3)
         return BallState(true_state.t, p, v, w)
 
     def track(
@@ -129,8 +129,7 @@ class World:
         pred = predict_hit(tracker, plane_y, bounces_allowed)
         if pred is None:
             return None
-        w = pred.w_in if c.perceive_spin else np.zeros(3)
-        return BallState(pred.t_hit, pred.p_hit, pred.v_in, w)
+        return BallState(pred.t_hit, pred.p_hit, pred.v_in, pred.w_in)
 
     def execute(self, true_state: BallState, racket: RacketCommand, rng: np.random.Generator) -> Outcome:
         """Strike the true ball with the racket as the arm really moves it, fly the return."""

@@ -87,6 +87,11 @@ class Refusal:
     detail: str
 
 
+def as_planned(p_rein: BallState, use_spin_estimate: bool) -> BallState:
+    """P_rein as the planner takes it: with the tracker's spin estimate, or with zero spin."""
+    return p_rein if use_spin_estimate else BallState(p_rein.t, p_rein.p, p_rein.v, np.zeros(3))
+
+
 def nominal_landing(p_rein: BallState, racket: RacketCommand, physics: PhysicsParams) -> np.ndarray | None:
     """Where the nominal model takes the perceived ball struck with `racket` to the table's
     plane (world x, y) [m], through the net if it is in the way: a compensated stroke often

@@ -4,12 +4,10 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import numpy as np
-
 from app.bus.messages import PlanReply, PlanRequest
 from app.config.sections import ModeConfig
 from app.physics.model import BallState
-from app.strategy.planner import Plan, Planner, Refusal
+from app.strategy.planner import Plan, Planner, Refusal, as_planned
 
 
 def _vec(a) -> tuple[float, float, float]:
@@ -21,8 +19,7 @@ def answer(
 ) -> tuple[PlanReply, BallState, Plan | None]:
     """The reply to `req` (the request's mode name over `mode`), the P_rein it planned for, and the plan."""
     pred = req.prediction
-    w = np.array(pred.w_in) if use_spin else np.zeros(3)
-    p_rein = BallState(pred.t_hit, np.array(pred.p_hit), np.array(pred.v_in), w)
+    p_rein = as_planned(BallState.of(pred.t_hit, pred.p_hit, pred.v_in, pred.w_in), use_spin)
     if req.mode in ("cooperative", "competitive"):
         mode = replace(mode, name=req.mode)
     plan = planner.plan(p_rein, mode)

@@ -80,6 +80,27 @@ def test_the_experiment_can_perceive_p_rein_through_the_real_tracker(shared_data
     assert np.median(errors) < 0.03  # the tracker's prediction 150 ms ahead, matched world
 
 
+@pytest.mark.parametrize("perception", ["tracker", "noise"])
+@pytest.mark.usefixtures("shared_data")
+def test_the_planner_sees_the_spin_estimate_exactly_when_the_robot_would(shared_data, perception):
+    """strategy.use_spin_estimate decides, in the experiment as in the strategy service, whether
+    the plan uses the perceived spin: the experiment shows what the robot runs."""
+    import numpy as np
+
+    from app.sim.experiment import Session
+
+    spins = {}
+    for use in (True, False):
+        cfg = load_config([], [f"world.perception={perception}", f"strategy.use_spin_estimate={str(use).lower()}"])
+        balls = load_ball_states(shared_data / cfg.sim.ball_states).towards_robot()
+        session = Session(cfg, balls, cfg.physics, seed=4)
+        seen = [session._perceive(*session._incoming()) for _ in range(10)]
+        spins[use] = np.array([s.w for s in seen if s is not None])
+    assert len(spins[True]) >= 8 and len(spins[False]) >= 8
+    assert np.all(spins[False] == 0.0)
+    assert np.median(np.linalg.norm(spins[True], axis=1)) > 10.0  # the data set's balls spin at tens of rad/s
+
+
 @pytest.mark.usefixtures("shared_data")
 def test_only_returns_landing_on_the_far_half_are_learned_from(shared_data, monkeypatch):
     """The landing cameras (and the tracker's landing events) see the opponent's half only: a
