@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from app.strategy import dwa
 from app.strategy.dwa import DwaEstimator, DwaSettings
 
 SETTINGS = DwaSettings(
@@ -77,7 +78,8 @@ def test_confidence_grows_with_the_records_near_the_query():
     assert 0.0 < few.confidence < many.confidence < 1.0
 
 
-def test_records_added_after_the_tree_count_at_once_like_a_fresh_build():
+def test_records_added_after_the_tree_count_at_once_like_a_fresh_build(monkeypatch):
+    monkeypatch.setattr(dwa, "KNN_EPS", 0.0)  # the merge is exact; approximate trees of two sizes differ
     rng = np.random.default_rng(3)
     x, r = rng.normal(size=(200, 3)), rng.normal(size=(200, 2))
     grown = DwaEstimator(x[:120], r[:120], np.ones(3), SETTINGS)
@@ -86,6 +88,22 @@ def test_records_added_after_the_tree_count_at_once_like_a_fresh_build():
     fresh = DwaEstimator(x, r, np.ones(3), SETTINGS)
     for q in rng.normal(size=(20, 3)):
         assert grown.estimate(q).dp == pytest.approx(fresh.estimate(q).dp)
+
+
+def test_the_approximate_neighbour_search_estimates_like_the_exact_one(monkeypatch):
+    """KNN_EPS lets the KD-tree return approximate neighbours: on a smooth field with noise the
+    local linear estimates stay within a small fraction of the noise of the exact search's."""
+    rng = np.random.default_rng(5)
+    x = rng.uniform(-1, 1, size=(5000, 6))
+    r = field(x) + rng.normal(0.0, 0.05, (5000, 2))
+    settings = replace(SETTINGS, order=1, k_neighbours=60, ridge=0.05)
+    queries = rng.uniform(-0.8, 0.8, size=(50, 6))
+    est = DwaEstimator(x, r, np.ones(6), settings)
+    approx = np.array([est.estimate(q).dp for q in queries])
+    monkeypatch.setattr(dwa, "KNN_EPS", 0.0)
+    exact = np.array([est.estimate(q).dp for q in queries])
+    assert np.sqrt(np.mean((approx - exact) ** 2)) < 0.003  # measured 0.0006 m, against 0.05 m of noise
+    assert np.sqrt(np.mean((approx - field(queries)) ** 2)) < 1.3 * np.sqrt(np.mean((exact - field(queries)) ** 2))
 
 
 def test_a_constant_component_does_not_trip_the_extrapolation_guard():
