@@ -10,7 +10,7 @@ import zmq
 
 from app.bus.messages import Heartbeat
 from app.config import Config
-from services.registry import NICE, REALTIME, ROBOT, SERVICES, SIMULATION, factory
+from services.registry import NICE, ROBOT, SERVICES, SIMULATION, factory, realtime
 from services.runtime import run_service
 from services.transport import Subscriber, endpoint
 from tools.cli import overlays
@@ -48,7 +48,8 @@ def run_up(args: argparse.Namespace, cfg: Config) -> int:
     if args.sim:
         sets += ["can.simulated=true"]
     args.set = sets
-    sup = Supervisor(names, config_argv(args), log_dir=None, nice=NICE, realtime=REALTIME)
+    priorities = realtime(simulated_drives=args.sim or cfg.can.simulated)
+    sup = Supervisor(names, config_argv(args), log_dir=None, nice=NICE, realtime=priorities)
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
     sup.start()

@@ -25,7 +25,7 @@ from app.record.session import SessionReader
 from app.record.summary import SessionSummary, summarise
 from app.strategy.designation import to_world
 from app.strategy.region import LandingRegion
-from services.registry import NICE, REALTIME, ROBOT
+from services.registry import NICE, ROBOT, realtime
 from services.transport import Subscriber, endpoint
 from tools.cli import overlays
 from tools.service_cmd import config_argv
@@ -73,7 +73,11 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
         extra.append(f'paths.data_dir="{out_dir / f"sim-{stamp}-data"}"')
     cfg = load_config(overlays(args), [*args.set, *extra])
     sup = Supervisor(
-        [*ROBOT, "sim"], _config_argv(args, extra), log_dir=out_dir / f"sim-{stamp}-logs", nice=NICE, realtime=REALTIME
+        [*ROBOT, "sim"],
+        _config_argv(args, extra),
+        log_dir=out_dir / f"sim-{stamp}-logs",
+        nice=NICE,
+        realtime=realtime(simulated_drives=True),
     )
     ctx = zmq.Context()
     sub = Subscriber(

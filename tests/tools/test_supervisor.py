@@ -43,3 +43,12 @@ def test_children_get_their_nice_level_and_real_time_priority_where_permitted():
         assert os.getpriority(os.PRIO_PROCESS, pid) - os.getpriority(os.PRIO_PROCESS, 0) == 5
     finally:
         assert sup.stop()["child"] is not None
+
+
+def test_the_servo_is_real_time_only_with_real_drives():
+    """Simulated drives run inside the arm's process: at its SCHED_FIFO priority their heartbeat
+    threads were held past the heartbeat timeout, so a session with them asks for none."""
+    from services.registry import REALTIME, realtime
+
+    assert realtime(simulated_drives=False) == REALTIME == {"arm": 50}
+    assert realtime(simulated_drives=True) == {}
