@@ -23,7 +23,7 @@ def test_twenty_cooperative_rallies_return_at_least_ninety_percent_and_replay(tm
     assert summary["incoming"] >= 20
     assert summary["return_rate"] >= 0.9, summary  # the target (runs here: 97-98 %)
     # a sanity bound, not the issue's: 8-11 cm in 2026-12 sessions, 14-20 cm on today's machine with
-    # the same code (its timing is worse: capture stage p50 15 ms instead of 6)
+    # the same code (its timing is worse: frame to setpoint p50 15-22 ms instead of 9-12)
     assert summary["landing_error_mean"] < 0.3
     assert summary["latency_ms"]["n"] > 0
     assert set(summary["latency_ms_by_cause"]) <= {"plan", "correction", "servo_correction", "recovery", "unrecorded"}
