@@ -77,7 +77,7 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
         _config_argv(args, extra),
         log_dir=out_dir / f"sim-{stamp}-logs",
         nice=NICE,
-        realtime=realtime(simulated_drives=True),
+        realtime=realtime(simulated_drives=cfg.can.simulated),
     )
     ctx = zmq.Context()
     sub = Subscriber(
