@@ -20,7 +20,7 @@ class FsmNode(Node):
 
     def __init__(self, cfg: Config) -> None:
         arm = ArmModel(cfg.arm, cfg.frames.shoulder, config_dir())
-        self.fsm = RobotFsm(cfg.fsm, arm, cfg.mode.name, cfg.physics.ball.radius_m)
+        self.fsm = RobotFsm(cfg.fsm, arm, cfg.mode.name, cfg.physics.ball.radius_m, cfg.servo_correction)
         self.tick_period_s = cfg.fsm.tick_period_s
 
     latest_only = frozenset({"ball.prediction", "arm.state"})
@@ -59,6 +59,7 @@ class FsmNode(Node):
     def reload(self, cfg: Config) -> None:
         self.fsm.mode = cfg.mode.name
         self.fsm.cfg = cfg.fsm
+        self.fsm.servo = cfg.servo_correction
 
     def counters(self) -> dict[str, int]:
         return dict(self.fsm.counters)

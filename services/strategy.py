@@ -2,8 +2,9 @@
 
 The planner is app/strategy/planner.py with the learning memory in SQLite under the data
 folder. A landing event is matched to the last return planned for a hit before it (within
-max_return_flight_s), and stored as the nominal model's residual of that command, if it is
-one to learn from (on the table's far half, a residual the model can have: app/strategy/memory.py).
+max_return_flight_s) whose stroke the fsm sent (arm.command names the plan it carries), and
+stored as the nominal model's residual of that command, if it is one to learn from (on the
+table's far half, a residual the model can have: app/strategy/memory.py).
 Nothing about the memory stops the service: an unreadable file is set aside, unusable records
 are skipped, a full disk keeps new records in memory until they can be written. A plan that
 fails in a way no rule foresaw is answered with a refusal (logged, counted), never silence.
@@ -16,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.bus.messages import BallLanding, Message, PlanReply, PlanRequest
+from app.bus.messages import ArmCommand, BallLanding, Message, PlanReply, PlanRequest
 from app.config import Config
 from app.strategy.learning import Learner
 from app.strategy.memory import Memory, RecordBounds
@@ -45,13 +46,15 @@ class StrategyNode(Node):
         self.count = dict.fromkeys(names, 0)
 
     def inputs(self) -> dict[str, tuple[str, ...]]:
-        return {"tracker": ("ball.landing",)}
+        return {"tracker": ("ball.landing",), "fsm": ("arm.command",)}
 
     def on_message(self, msg: Message, now: float) -> list[Message]:
         if isinstance(msg, PlanRequest):
             return [self._plan(msg)]
         if isinstance(msg, BallLanding):
             self._learn(msg)
+        elif isinstance(msg, ArmCommand):
+            self.returns.carried(msg.plan_id)
         return []
 
     def _plan(self, req: PlanRequest) -> PlanReply:
@@ -68,7 +71,7 @@ class StrategyNode(Node):
             self.count["refusals"] += 1
         else:
             self.count["plans"] += 1
-            self.returns.add(p_rein, plan)
+            self.returns.add(req.request_id, p_rein, plan)
         return reply
 
     def _learn(self, landing: BallLanding) -> None:

@@ -88,9 +88,8 @@ def live(messages, cfg: Config, speed: float) -> dict:
 def offline(messages, cfg: Config) -> dict:
     """Tracker, state machine and planner in-process on the recorded observations and arm states."""
     watch = BallWatch(cfg.physics, cfg.tracker, cfg.hitting)
-    fsm = RobotFsm(
-        cfg.fsm, ArmModel(cfg.arm, cfg.frames.shoulder, config_dir()), cfg.mode.name, cfg.physics.ball.radius_m
-    )
+    arm = ArmModel(cfg.arm, cfg.frames.shoulder, config_dir())
+    fsm = RobotFsm(cfg.fsm, arm, cfg.mode.name, cfg.physics.ball.radius_m, cfg.servo_correction)
     planner = Planner(cfg.strategy, cfg.physics, cfg.frames.landing)
     transitions, plans, predictions = [], [], 0
     recorded_transitions = [(m.t, m.state) for m in messages if isinstance(m, FsmState)]

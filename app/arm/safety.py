@@ -13,15 +13,6 @@ from collections import Counter
 
 import numpy as np
 
-MAX_GAP_PERIODS = 4.0  # a longer gap between servo cycles counts as this many periods
-
-
-def cycle_time(elapsed_s: float, period_s: float) -> float:
-    """The time a servo cycle stands for [s]: the real time since the last one, within half a
-    period and MAX_GAP_PERIODS periods (a long silence is not one big step). The limiter and the
-    simulated drives both measure a cycle so."""
-    return min(max(elapsed_s, 0.5 * period_s), MAX_GAP_PERIODS * period_s)
-
 
 def stopping_speed(distance: float, ddq_max: float, dt_s: float) -> float:
     """The highest speed [rad/s] from which a joint, moving `distance` [rad] at most, still stops:
@@ -63,8 +54,8 @@ class SafetyLimiter:
     def limit(self, q_cmd: np.ndarray, dt_s: float | None = None) -> np.ndarray:
         """The setpoint to send for the wanted q_cmd, dt_s [s] after the last one (default: the period).
 
-        A host cycle that comes late samples the trajectory further on: measured over the real
-        time between setpoints that is the same velocity, not a jump to be clamped.
+        A missed cycle samples the trajectory whole periods further on (app/arm/cycle.py): over
+        the periods between setpoints that is the same velocity, not a jump to be clamped.
 
         Written joint by joint in plain floats: for seven joints that is half the instructions of
         the numpy version (its calls cost more than the arithmetic), at 250 Hz in the servo loop."""

@@ -39,10 +39,11 @@ import canopen
 import numpy as np
 
 from app.arm import cia402
+from app.arm.cycle import cycle_time
 from app.arm.kinematics import ArmModel
 from app.arm.pdo import PdoLayout
 from app.arm.pdo_mapping import configure_pdos
-from app.arm.safety import SafetyLimiter, cycle_time
+from app.arm.safety import SafetyLimiter
 from app.arm.sim_drives import DriveBank, DriveSimConfig
 from app.arm.uds_can import batched
 from app.arm.units import JointUnits
@@ -424,7 +425,7 @@ class ServoLink:
     def cycle(self, q_cmd: np.ndarray, now: float) -> np.ndarray | None:
         """One servo cycle at time now [s]: the setpoints (or quick stop), then the SYNC that applies
         them, and the master's heartbeat when due. The limiter measures the setpoints' motion over
-        the real time since the last cycle (safety.cycle_time): the drives run for that time too.
+        the whole periods since the last cycle (cycle.cycle_time), as the drives play them.
         Returns the setpoint sent, None while stopped or enabling."""
         dt = self.period if self._last_cycle is None else now - self._last_cycle
         self._last_cycle = now

@@ -28,8 +28,8 @@ import can
 import canopen
 
 from app.arm import cia402
+from app.arm.cycle import cycle_time
 from app.arm.pdo import PdoLayout, split
-from app.arm.safety import cycle_time
 from app.arm.uds_can import batched
 from app.arm.units import rpm_to_counts_per_s
 
@@ -255,8 +255,8 @@ class DriveBank:
 
     def _on_sync(self, can_id: int, data: bytes, timestamp: float) -> None:
         self.syncs += 1
-        # the motors run for the time since the last SYNC, not the nominal period: a host's late
-        # cycle must not look like a speed-up (bounded, so a long silence is not one big jump)
+        # the motors run one interpolation period per SYNC, whole periods after a missed one
+        # (app/arm/cycle.py): a SYNC a little late does not change how fast a CSP drive moves
         dt = (
             self.period
             if self._last_sync == 0.0

@@ -134,6 +134,7 @@ class ArmCommand(Message):
     cause: str = ""  # why it was sent: "plan" (a new return), "correction" (a newer prediction), "recovery"
     t_hit: float = param(ge=0.0, meaning=OPTIONAL_TIME)  # hit time [s] (0 when not a strike)
     ball_id: int = param(0, ge=0)  # the ball a strike is for (0 when not a strike)
+    plan_id: int = param(0, ge=0)  # the plan (its request_id) whose racket command the strike carries (0: none)
     # where the strike meets that ball [m] (the servo's corrections start from it)
     p_hit: Vec3 = param((0.0, 0.0, 0.0), meaning=POSITION)
     times: tuple[float, ...] = param(min_length=1, max_length=MAX_KNOTS, meaning=TIMES)  # knot times [s]

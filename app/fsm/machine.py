@@ -10,6 +10,10 @@ guards are the methods that decide which trigger to fire, each with the reason i
   for a return (P_rein = the prediction); a refusal, a late or lost ball lets it go.
 - striking: the stroke is commanded; each new prediction moves its hit point and time (from
   the commanded state, until freeze_s before the hit), one refined plan at replan_lead_s.
+  Where the arm's servo corrects the stroke in force itself (`servo`: its reach, max_move_m
+  and max_shift_s), a new stroke is sent only for a change beyond that reach: a new stroke
+  takes over from the corrected setpoints with a fade to its hit, and each such take-over
+  late in a flight costs the racket's velocity at the hit some accuracy.
 - recovery: after the hit the arm follows through and returns to the waiting posture; a new
   incoming ball may already be tracked.
 - fault: the arm reported a fault, or its states stopped coming (arm_timeout_s: the arm's
@@ -29,6 +33,7 @@ import numpy as np
 from transitions import Machine
 
 from app.arm.kinematics import ArmModel
+from app.arm.servo_correction import ServoCorrectionConfig
 from app.arm.strike import Strike, face_centre, plan_recovery, plan_strike
 from app.bus.messages import ArmCommand, ArmLease, ArmState, BallPrediction, FsmState, Message, PlanReply, PlanRequest
 from app.errors import PlanningRefusal
@@ -60,6 +65,7 @@ class FsmConfig:
     min_stroke_s: float = param(gt=0.05, le=1.0)  # a stroke from rest needs at least this long
     freeze_s: float = param(ge=0.0, le=0.5)  # no change of the stroke closer to the hit than this
     correction_min_m: float = param(ge=0.0, le=0.1)  # smaller hit-point changes are not sent [m]
+    correction_min_s: float = param(ge=0.0, le=0.1)  # ... nor smaller hit-time changes [s]
     lost_timeout_s: float = param(gt=0.0, le=5.0)  # no prediction this long while tracking: lost
     plan_timeout_s: float = param(gt=0.0, le=5.0)  # no reply this long: let the ball go
     command_lead_s: float = param(ge=0.0, le=0.1)  # a new trajectory starts this far ahead of now
@@ -92,8 +98,16 @@ class RobotFsm:
 
     state: str  # set by transitions
 
-    def __init__(self, cfg: FsmConfig, arm: ArmModel, mode: str, ball_radius_m: float) -> None:
+    def __init__(
+        self,
+        cfg: FsmConfig,
+        arm: ArmModel,
+        mode: str,
+        ball_radius_m: float,
+        servo: ServoCorrectionConfig | None = None,
+    ) -> None:
         self.cfg = cfg
+        self.servo = servo
         self.arm = arm
         self.ball_radius_m = ball_radius_m
         self.mode = mode
@@ -306,7 +320,10 @@ class RobotFsm:
             return
         centre, normal = self.arm.racket(traj.q_hit)
         moved = float(np.linalg.norm(face_centre(pred.p_hit, normal, self.ball_radius_m) - centre))
-        if moved < self.cfg.correction_min_m and abs(pred.t_hit - traj.t_hit) < self.cfg.servo_period_s:
+        min_m, min_s = self.cfg.correction_min_m, self.cfg.correction_min_s
+        if self.servo is not None and self.servo.enabled:  # the servo follows changes within its reach
+            min_m, min_s = max(min_m, self.servo.max_move_m), max(min_s, self.servo.max_shift_s)
+        if moved <= min_m and abs(pred.t_hit - traj.t_hit) <= min_s:
             return
         try:
             strike = self._plan_strike(now, pred.t_hit, np.array(pred.p_hit), ball.reply, q_seed=traj.q_hit)
@@ -335,6 +352,7 @@ class RobotFsm:
                 cause=cause,
                 t_hit=strike.t_hit if kind == "strike" else 0.0,
                 ball_id=self.ball.ball_id if p_hit is not None else 0,
+                plan_id=self.ball.reply.request_id if p_hit is not None else 0,
                 p_hit=tuple(float(v) for v in p_hit) if p_hit is not None else (0.0, 0.0, 0.0),
                 times=tuple(float(t) for t in times),
                 q=tuple(float(v) for v in q.ravel()),

@@ -74,16 +74,36 @@ def _percentiles(ms: np.ndarray) -> dict:
     }
 
 
-def return_target(plans: list[PlanReply], t_robot_hit: float) -> Vec3 | None:
-    """The target of the return hit at t_robot_hit: the last plan made for a hit before it (None: no plan)."""
-    before = [p for p in plans if p.t_hit <= t_robot_hit + 0.05]
-    return before[-1].p_target if before else None
+class ReturnTargets:
+    """The plans made and the ones a stroke carried (arm.command's plan_id): the target of a
+    return is the last plan for a hit before it that was played (a refined plan whose stroke was
+    not feasible left the first one in force). A recording without plan ids: the last plan."""
+
+    KEEP = 8
+
+    def __init__(self) -> None:
+        self.plans: list[PlanReply] = []
+        self.carried: list[int] = []
+
+    def plan(self, reply: PlanReply) -> None:
+        if reply.ok:
+            self.plans = [*self.plans[1 - self.KEEP :], reply]
+
+    def command(self, cmd: ArmCommand) -> None:
+        if cmd.plan_id and cmd.plan_id not in self.carried:
+            self.carried = [*self.carried[1 - 2 * self.KEEP :], cmd.plan_id]
+
+    def target(self, t_robot_hit: float) -> Vec3 | None:
+        """The target of the return hit at t_robot_hit [s] (None: no plan)."""
+        before = [p for p in self.plans if p.t_hit <= t_robot_hit + 0.05]
+        played = [p for p in before if p.request_id in self.carried] if self.carried else before
+        return played[-1].p_target if played else None
 
 
 def summarise(messages: Iterable[Message]) -> SessionSummary:
     """Walk a session's messages in order; the target of a return is the last plan made for a hit before it."""
     out = SessionSummary()
-    plans: list[PlanReply] = []
+    targets = ReturnTargets()
     latencies: dict[int, float] = {}  # command seq -> capture to setpoint [s], from its first arm state
     causes: dict[int, str] = {}  # command seq -> its cause (recorded before or after the arm's state)
     corrections: dict[float, float] = {}  # capture time -> capture to setpoint [s], per servo correction
@@ -93,12 +113,13 @@ def summarise(messages: Iterable[Message]) -> SessionSummary:
     arm_states = stale = 0
     last_sample = -1.0
     for msg in messages:
-        if isinstance(msg, PlanReply) and msg.ok:
-            plans = [*plans[-7:], msg]
+        if isinstance(msg, PlanReply):
+            targets.plan(msg)
         elif isinstance(msg, BallObservation | BallPrediction) and msg.t_sent > 0:
             sent[(msg.topic, msg.t_capture)] = msg.t_sent
         elif isinstance(msg, ArmCommand):
             causes[msg.seq] = msg.cause
+            targets.command(msg)
         elif isinstance(msg, Heartbeat) and msg.service == "capture":
             capture_beat = msg
         elif isinstance(msg, ArmState):
@@ -117,7 +138,7 @@ def summarise(messages: Iterable[Message]) -> SessionSummary:
                 last_robot_hit = msg.t
             elif kind == "landed" and msg.on_opponent_half:
                 out.returned += 1
-                target = return_target(plans, last_robot_hit)
+                target = targets.target(last_robot_hit)
                 if target is not None:
                     out.landing_errors_m.append(float(np.hypot(msg.p[0] - target[0], msg.p[1] - target[1])))
                     out.landings.append((msg.p[0], msg.p[1], target[0], target[1]))

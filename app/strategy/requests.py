@@ -42,22 +42,36 @@ def answer(
 
 
 class ReturnLog:
-    """The last few planned returns, so a landing event finds the return it belongs to."""
+    """The last few planned returns, so a landing event finds the return it belongs to: the plan
+    the fsm's stroke carried (arm.command's plan_id), not merely the newest one. A refined plan
+    whose stroke was not feasible leaves the first plan's stroke in force; learning the landing
+    against the refined plan would teach the memory an error the model never made."""
 
     def __init__(self, max_flight_s: float, keep: int = 8) -> None:
         self.max_flight_s = max_flight_s  # a landing later than this after the hit is not that return's [s]
         self.keep = keep
-        self.planned: list[tuple[BallState, Plan]] = []  # (P_rein, plan), newest last
+        self.planned: list[tuple[int, BallState, Plan]] = []  # (request_id, P_rein, plan), newest last
+        self.executed: list[int] = []  # request ids a stroke carried, newest last
 
-    def add(self, p_rein: BallState, plan: Plan) -> None:
-        self.planned = [*self.planned[1 - self.keep :], (p_rein, plan)]
+    def add(self, request_id: int, p_rein: BallState, plan: Plan) -> None:
+        self.planned = [*self.planned[1 - self.keep :], (request_id, p_rein, plan)]
+
+    def carried(self, plan_id: int) -> None:
+        """A stroke carrying plan plan_id was commanded."""
+        if plan_id and plan_id not in self.executed:
+            self.executed = [*self.executed[1 - 2 * self.keep :], plan_id]
 
     def match(self, t_landing: float) -> tuple[BallState, Plan] | None:
-        """The newest plan for a hit before t_landing [s] (the refined one of a ball planned twice);
-        it and every older plan are then forgotten: one landing per return."""
-        found = [(p, plan) for p, plan in self.planned if 0.0 < t_landing - p.t < self.max_flight_s]
+        """The newest carried plan for a hit before t_landing [s] (the refined one of a ball planned
+        twice, if its stroke was sent); it and every older plan are then forgotten: one landing
+        per return."""
+        found = [
+            (p, plan)
+            for rid, p, plan in self.planned
+            if rid in self.executed and 0.0 < t_landing - p.t < self.max_flight_s
+        ]
         if not found:
             return None
         p_rein, plan = found[-1]
-        self.planned = [e for e in self.planned if e[0].t > p_rein.t]
+        self.planned = [e for e in self.planned if e[1].t > p_rein.t]
         return p_rein, plan

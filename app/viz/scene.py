@@ -68,7 +68,7 @@ from app.bus.messages import (
 )
 from app.frames import Transform
 from app.physics.model import TableParams
-from app.record.summary import return_target
+from app.record.summary import ReturnTargets
 from app.strategy.designation import to_world
 from app.strategy.region import LandingRegion
 from app.viz.config import ViewerConfig
@@ -271,7 +271,7 @@ class SceneBuilder:
         self.true, self.seen = Trail(cfg.trail_s), Trail(cfg.trail_s)
         self.last_sent: dict[str, float] = {}
         self.last_wanted: dict[str, float] = {}
-        self.plans: list[PlanReply] = []
+        self.targets_of = ReturnTargets()
         self.causes: dict[int, str] = {}
         self.command_seq, self.correction_t = 0, 0.0
         self.robot_hit = -1.0
@@ -420,11 +420,11 @@ class SceneBuilder:
 
     def _command(self, msg: ArmCommand, now_s: float) -> Out:
         self.causes[msg.seq] = msg.cause
+        self.targets_of.command(msg)
         return []
 
     def _plan(self, msg: PlanReply, now_s: float) -> Out:
-        if msg.ok:
-            self.plans = [*self.plans[-7:], msg]
+        self.targets_of.plan(msg)
         row = {
             "ok": msg.ok, "reason": msg.reason, "cid": msg.cid, "target_x": msg.p_target[0],
             "target_y": msg.p_target[1], "t_hit": msg.t_hit, "dv_out": float(np.linalg.norm(msg.dv_out)),
@@ -465,7 +465,7 @@ class SceneBuilder:
 
     def _landed(self, p: tuple[float, float], on_half: bool, rally: int, returns: int, now_s: float) -> Out:
         self.landings.append((p, on_half))
-        target = return_target(self.plans, self.robot_hit) if on_half else None
+        target = self.targets_of.target(self.robot_hit) if on_half else None
         out: Out = []
         if target is not None:
             self.targets.append((target[0], target[1]))

@@ -13,6 +13,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from app.arm.cycle import SyncGrid
 from app.arm.kinematics import ArmModel
 from app.arm.servo_link import ServoLink
 from app.arm.sim_drives import DriveBank
@@ -117,39 +118,42 @@ def test_a_strike_is_tracked_by_the_drives_within_1_cm_of_its_path(slowed_link, 
 
 
 def test_a_late_host_cycle_keeps_the_joint_speed_of_the_trajectory(slowed_link):
-    """Cycles sample the trajectory at the link's time; one comes 2.5 periods late (a busy host):
-    the limiter sees the same speed over the real gap and the drives run for that gap."""
+    """Cycles sample the trajectory on the SYNC grid, as the servo does (app/arm/cycle.py); one
+    comes 3 periods late (a busy host): the limiter sees the same speed over those periods and
+    the drives run for them."""
     link, clock = slowed_link, slowed_link.clock
     q0 = link.bring_up()
     v = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # rad/s
     t0 = clock.at(time.time())
+    grid, wall_period, start = SyncGrid(link.period), clock.wall_period(link.period), time.time()
     speeds = []
     for k in range(40):
-        time.sleep(clock.wall_period(link.period) * (2.5 if k == 25 else 1))
+        time.sleep(max(0.0, start + (k + 1 + 2 * (k >= 25)) * wall_period - time.time()))  # a timer's schedule
         now = clock.at(time.time())
-        link.cycle(q0 + v * (now - t0), now)
+        link.cycle(q0 + v * (grid.advance(now) - t0), now)
         assert wait_for(lambda now=now: link.sampled_at() >= now - 1e-3, 1.0)
         speeds.append(link.velocities()[0])
     assert not link.limiter.counts
-    # the late cycle itself: a drive that ran for the nominal period would report 2.5x the speed.
-    # One cycle's speed varies by the host's jitter between `now` and the SYNC's send (1-2 ms here)
-    assert speeds[25] == pytest.approx(0.5, rel=0.35)
-    assert np.median(speeds[30:]) == pytest.approx(0.5, rel=0.2)
+    # the late cycle itself: a drive that ran for one period would report 3x the speed
+    assert speeds[25] == pytest.approx(0.5, rel=0.1)
+    assert np.median(speeds[30:]) == pytest.approx(0.5, rel=0.05)
 
 
 def test_slowed_drives_run_in_simulated_time(slowed_link):
     """At time scale 0.1 (app/clock.py) the servo cycles every 40 ms of wall time and 4 ms of
-    simulated time: the drives move for the simulated time between SYNCs, so the joint speed
-    they report is the trajectory's in simulated seconds."""
+    simulated time: the drives move one simulated period per SYNC, so the joint speed
+    they report is the trajectory's in simulated seconds (the setpoints on the SYNC grid, as the
+    servo samples them)."""
     link, clock = slowed_link, slowed_link.clock
     q0 = link.bring_up()
     v = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # rad/s of simulated time
     t0 = clock.at(time.time())
+    grid, wall_period, start = SyncGrid(link.period), clock.wall_period(link.period), time.time()
     speeds = []
-    for _ in range(30):
-        time.sleep(clock.wall_period(link.period))
+    for k in range(30):
+        time.sleep(max(0.0, start + (k + 1) * wall_period - time.time()))
         wall = time.time()
-        link.cycle(q0 + v * (clock.at(wall) - t0), clock.at(wall))
+        link.cycle(q0 + v * (grid.advance(clock.at(wall)) - t0), clock.at(wall))
         assert wait_for(lambda wall=wall: link.sampled_at() >= clock.at(wall) - 1e-3, 1.0)
         speeds.append(link.velocities()[0])
         assert link.check(clock.at(wall)) == ""  # heartbeats are judged in simulated seconds too

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -145,6 +147,44 @@ def test_a_refined_plan_that_comes_inside_the_freeze_does_not_change_the_stroke(
     late = t_hit - cfg.fsm.freeze_s + 0.001  # the answer comes after the freeze began
     assert [m for m in fsm.on_plan(reply_for(cfg, refine), late) if isinstance(m, ArmCommand)] == []
     assert fsm.trajectory is stroke and fsm.counters["late_refinements"] == 1
+
+
+def striking(cfg, fsm, t_hit: float):
+    """The fsm striking at a ball crossing at P_HIT at t_hit; the stroke's command."""
+    fsm.on_prediction(prediction(T0, t_hit), T0)
+    now = t_hit - cfg.fsm.plan_lead_s + 0.001
+    (request,) = [m for m in fsm.on_prediction(prediction(now, t_hit), now) if isinstance(m, PlanRequest)]
+    (cmd,) = [m for m in fsm.on_plan(reply_for(cfg, request), now + 0.01) if isinstance(m, ArmCommand)]
+    return request, cmd
+
+
+def test_a_stroke_names_the_plan_it_carries_and_keeps_it_when_a_refined_stroke_is_not_feasible(cfg, fsm):
+    t_hit = T0 + 0.6
+    request, cmd = striking(cfg, fsm, t_hit)
+    assert cmd.plan_id == request.request_id > 0
+    now = t_hit - cfg.fsm.replan_lead_s + 0.001
+    (refine,) = [m for m in fsm.on_prediction(prediction(now, t_hit), now) if isinstance(m, PlanRequest)]
+    unreachable = replace(reply_for(cfg, refine), p_hit=(1.5, -1.2, 0.34))
+    assert [m for m in fsm.on_plan(unreachable, now + 0.01) if isinstance(m, ArmCommand)] == []
+    moved = (P_HIT[0], P_HIT[1], P_HIT[2] + 0.08)  # beyond any servo correction's reach: a new stroke
+    (corrected,) = [m for m in fsm.on_prediction(prediction(now + 0.02, t_hit, p_hit=moved), now + 0.02)]
+    assert corrected.cause == "correction" and corrected.plan_id == request.request_id  # still the first plan's
+
+
+@pytest.mark.parametrize(
+    ("dz", "servo_on", "new_stroke"), [(0.02, True, False), (0.02, False, True), (0.07, True, True)]
+)
+def test_the_fsm_leaves_changes_within_the_servos_reach_to_it(cfg, arm, dz, servo_on, new_stroke):
+    """With the servo correcting the stroke in force itself, a new stroke for a hit point moved
+    within its max_move_m would only take over from the corrected setpoints late in the flight."""
+    servo = replace(cfg.servo_correction, enabled=servo_on)
+    fsm = FedFsm(cfg.fsm, arm, "cooperative", cfg.physics.ball.radius_m, servo)
+    t_hit = T0 + 0.6
+    striking(cfg, fsm, t_hit)
+    now = t_hit - 0.3
+    out = fsm.on_prediction(prediction(now, t_hit, p_hit=(P_HIT[0], P_HIT[1], P_HIT[2] + dz)), now)
+    assert bool([m for m in out if isinstance(m, ArmCommand)]) == new_stroke
+    assert cfg.servo_correction.max_move_m < 0.07
 
 
 def test_a_lost_ball_and_an_unanswered_plan_time_out(cfg, fsm):

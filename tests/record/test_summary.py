@@ -76,3 +76,20 @@ def test_a_host_behind_the_clock_shows_in_skipped_frames_and_stale_arm_states():
     assert s["behind_clock"]["camera_frames_skipped"] == pytest.approx(0.3)  # the capture's last heartbeat
     assert s["behind_clock"]["stale_arm_states"] == pytest.approx(0.25)  # one state repeats the last sample
     assert summarise([]).as_dict()["behind_clock"] == {"camera_frames_skipped": 0.0, "stale_arm_states": 0.0}
+
+
+def test_the_landing_error_is_to_the_target_of_the_plan_the_stroke_carried():
+    """The refined plan (2) was not played: its stroke was not feasible, the first plan's stroke
+    hit the ball; its landing is measured against plan 1's target."""
+    played = ArmCommand(seq=1, kind="strike", cause="plan", t_hit=1.0, plan_id=1, times=(0.5, 1.0), q=(0.0,) * 14)
+    messages = [
+        event(0.1, "incoming"),
+        PlanReply(request_id=1, ok=True, p_target=(0.0, 0.8, 0.0), t_hit=1.0),
+        played,
+        PlanReply(request_id=2, ok=True, p_target=(0.4, 1.0, 0.0), t_hit=1.0),
+        event(1.0, "robot_hit"),
+        event(1.6, "landed", p=(0.0, 0.9, 0.02), on_opponent_half=True),
+    ]
+    assert summarise(messages).as_dict()["landing_error_mean"] == pytest.approx(0.1)
+    older = [m for m in messages if m is not played]  # a recording without plan ids: the last plan
+    assert summarise(older).as_dict()["landing_error_mean"] == pytest.approx(0.412, abs=1e-3)

@@ -16,6 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from app.arm import cia402
+from app.arm.cycle import cycle_time
 from app.bus.messages import ArmCommand, ArmLease, BallPrediction
 from services.arm import ArmNode
 
@@ -83,7 +84,7 @@ class SetpointWatch:
         assert np.all(q >= arm.q_min - 1e-4) and np.all(q <= arm.q_max + 1e-4)
         t = np.array([t for t, _, _ in self.sent])
         same = np.diff([r for _, r, _ in self.sent]) == 0
-        dt = np.clip(np.diff(t), 0.5 * self.node.tick_period_s, 4 * self.node.tick_period_s)  # safety.cycle_time
+        dt = np.array([cycle_time(e, self.node.tick_period_s) for e in np.diff(t)])
         v = np.diff(q, axis=0) / dt[:, None]
         assert np.all(np.abs(v[same]) <= arm.dq_max * 1.01 + 1e-4)
         both = same[1:] & same[:-1]

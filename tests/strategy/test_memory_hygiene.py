@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.bus.messages import BallLanding, BallPrediction, PlanReply, PlanRequest
+from app.bus.messages import ArmCommand, BallLanding, BallPrediction, PlanReply, PlanRequest
 from app.config import load_config
 from app.strategy.memory import COLUMNS, Memory
 from services.runtime import Harness
@@ -38,12 +38,37 @@ def memory_file(cfg) -> str:
     return f"{cfg.paths.data_dir}/{cfg.strategy.learning.memory_file}"
 
 
+def stroke(plan_id: int, t_hit: float) -> ArmCommand:
+    """The fsm's stroke carrying plan plan_id (the strategy reads only which plan it carries)."""
+    return ArmCommand(
+        kind="strike", cause="plan", t_hit=t_hit, ball_id=3, plan_id=plan_id, times=(t_hit - 0.3, t_hit), q=(0.0,) * 14
+    )
+
+
 def play(harness: Harness, i: int, landing=GOOD_LANDING) -> PlanReply:
-    """One return: a plan for a ball hit at 10.4 + i, then its landing half a second later."""
+    """One return: a plan for a ball hit at 10.4 + i, its stroke, then its landing half a second later."""
     pred = replace(PREDICTION, t=10.0 + i, t_hit=10.4 + i)
     reply = harness.send(PlanRequest(request_id=i, prediction=pred, mode="cooperative"), 10.0 + i)[0]
+    harness.send(stroke(i, 10.4 + i), 10.0 + i)
     harness.send(BallLanding(t=10.9 + i, ball_id=3, p=landing, on_table=True), 10.9 + i)
     return reply
+
+
+def test_a_landing_is_learned_against_the_plan_the_stroke_carried(cfg):
+    """The refined plan (2) was answered but its stroke not sent: the landing belongs to plan 1."""
+    node = StrategyNode(cfg)
+    h = Harness(node)
+    first = replace(PREDICTION, t=10.0)
+    refined = replace(PREDICTION, t=10.25, p_hit=(0.30, -1.2, 0.36))
+    h.send(PlanRequest(request_id=1, prediction=first, mode="cooperative"), 10.0)
+    h.send(stroke(1, 10.4), 10.0)
+    assert h.send(PlanRequest(request_id=2, prediction=refined, mode="cooperative"), 10.25)[0].ok
+    h.send(BallLanding(t=10.9, ball_id=3, p=GOOD_LANDING, on_table=True), 10.9)
+    assert node.counters()["learned"] == 1
+    assert node.learner.memory.column("p_x")[:, 0] == pytest.approx([0.36])  # plan 1's P_rein, not plan 2's 0.30
+    h.send(BallLanding(t=11.0, ball_id=3, p=GOOD_LANDING, on_table=True), 11.0)
+    assert node.counters()["unmatched"] == 1  # one landing per return
+    node.close()
 
 
 def test_one_forged_landing_is_not_learned_and_every_plan_goes_on_also_after_a_restart(cfg):

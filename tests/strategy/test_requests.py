@@ -42,8 +42,30 @@ def test_an_unreachable_target_is_a_refusal_with_its_reason(cfg):
 def test_a_landing_matches_the_newest_plan_before_it_once(cfg):
     log = ReturnLog(max_flight_s=2.0)
     first, refined = (BallState(t, np.zeros(3), np.zeros(3), np.zeros(3)) for t in (1.30, 1.31))
-    log.add(first, "plan a")
-    log.add(refined, "plan b")
+    log.add(1, first, "plan a")
+    log.add(2, refined, "plan b")
+    log.carried(1)
+    log.carried(2)
     assert log.match(2.0) == (refined, "plan b")
     assert log.match(2.1) is None  # both plans of that ball are used up
     assert log.match(5.0) is None
+
+
+def test_a_landing_matches_the_plan_whose_stroke_was_sent_not_a_refined_one_that_was_not():
+    """The refined plan's stroke was not feasible: the first plan's stroke played the ball, so the
+    landing is that plan's (learned against the refined one, the memory would learn an error the
+    model never made)."""
+    log = ReturnLog(max_flight_s=2.0)
+    first, refined = (BallState(t, np.zeros(3), np.zeros(3), np.zeros(3)) for t in (1.30, 1.31))
+    log.add(7, first, "plan a")
+    log.add(8, refined, "plan b")
+    log.carried(7)
+    assert log.match(2.0) == (first, "plan a")
+    assert log.match(2.1) is None
+
+
+def test_a_landing_of_a_plan_no_stroke_carried_is_not_matched():
+    log = ReturnLog(max_flight_s=2.0)
+    log.add(3, BallState(1.3, np.zeros(3), np.zeros(3), np.zeros(3)), "plan a")
+    log.carried(0)  # a recovery carries no plan
+    assert log.match(2.0) is None
