@@ -1,7 +1,7 @@
 """`ttbot service arm`: the servo link at the SYNC rate, following the fsm's trajectories.
 
-Each cycle it samples the trajectory in force one period ahead of the time the cycle stands for
-(on the SYNC grid: whole periods apart however the host's timer jitters, app/arm/cycle.py), sends it through the safety
+Each cycle it samples the trajectory in force one period after the slot of the loop timer's grid
+the cycle stands for (whole periods apart however late the host runs it, app/arm/cycle.py), sends it through the safety
 limiter to the drives followed by the SYNC that applies it (the cycle owns the SYNC, so each
 drive takes exactly one setpoint per SYNC however the host's timer jitters), watches them, and
 publishes arm.state with the measured joints. A new arm.command takes over at its first knot
@@ -28,7 +28,6 @@ import traceback
 from dataclasses import replace
 
 from app.arm.command_check import refusal
-from app.arm.cycle import SyncGrid
 from app.arm.fault import AutoReset, Lease
 from app.arm.kinematics import ArmModel
 from app.arm.knots import Trajectory
@@ -61,7 +60,6 @@ class ArmNode(Node):
         self.arm = ArmModel(cfg.arm, cfg.frames.shoulder, config_dir())
         self.link = ServoLink(can_config(cfg), self.arm, config_dir(), cfg.sim.clock)  # its times are `now`'s
         self.tick_period_s = 1.0 / cfg.can.servo_rate_hz
-        self.grid = SyncGrid(self.tick_period_s)
         self.correction = cfg.servo_correction
         self.lease = Lease(cfg.safety.command_timeout_s)
         self.auto_reset = AutoReset(cfg.safety)
@@ -118,7 +116,9 @@ class ArmNode(Node):
     def on_tick(self, now: float) -> list[Message]:
         """One servo cycle. Whatever fails in the logic, the cycle (and its SYNC) still goes out."""
         self.count["cycles"] += 1
-        t_set = self.grid.advance(now) + self.tick_period_s
+        # the setpoint one period after this cycle's slot of the timer's grid, not after the moment it
+        # ran: whole periods apart, as the drives play them (app/arm/cycle.py)
+        t_set = now - self.tick_late_s + self.tick_period_s
         q_set = self.hold
         try:
             q_set = self._setpoint(now, t_set)
@@ -223,7 +223,7 @@ class ArmNode(Node):
             self.corrected = pred.t_capture
 
     def counters(self) -> dict[str, int]:
-        out = dict(self.count, cycles_off_grid=self.grid.off_grid)
+        out = dict(self.count)
         for kind, n in self.link.limiter.counts.items():
             out[f"limited_{kind}"] = n
         return out

@@ -85,6 +85,8 @@ class Node(ABC):
     drain_period_s: float = 0.0  # raw inputs taken in batches this often (wall s), not at each arrival (0)
     read_at_tick: frozenset[str] = frozenset()  # state only on_tick uses: a publisher's input of only these
     # topics is read just before each tick, not at each arrival (no wake-up per message)
+    tick_late_s: float = 0.0  # how long after its slot of the tick timer's grid this on_tick runs
+    # (simulated s; set by the service loop before each tick, 0 where a harness calls on_tick)
 
     @abstractmethod
     def inputs(self) -> dict[str, tuple[str, ...]]:
@@ -415,9 +417,16 @@ class Service:
             self._handle(msg.topic, lambda m=msg: self.node.on_message(m, self.now()))
 
     def _tick(self, at_tick: list[Subscriber]) -> None:
+        slot = time.monotonic() - self.loop.late_s  # the timer's slot this tick stands for [monotonic s]
         for sub in at_tick:
             self._on_sub(sub)
-        self._handle("tick", lambda: self.node.on_tick(self.now()))
+
+        def tick() -> list[Message]:
+            now = self.now()
+            self.node.tick_late_s = (time.monotonic() - slot) * self.clock.scale
+            return self.node.on_tick(now)
+
+        self._handle("tick", tick)
 
     def _on_control(self) -> None:
         for frames in waiting(self.control, MAX_BATCH):

@@ -102,7 +102,13 @@ class StrategyNode(Node):
 
     def counters(self) -> dict[str, int]:
         memory = self.learner.memory
-        return {**self.count, "memory": len(memory), "memory_skipped": memory.skipped, "memory_unsaved": memory.unsaved}
+        return {
+            **self.count,
+            "memory": len(memory),
+            "memory_skipped": memory.skipped,
+            "memory_unsaved": memory.unsaved,
+            "outliers": self.learner.outliers,
+        }
 
     def close(self) -> None:
         self.learner.memory.close()

@@ -416,6 +416,7 @@ class Loop:
         self.poller.register(self._wake_r, zmq.POLLIN)
         self._handlers: dict[Any, Callable[[], None]] = {}
         self._timers: list[list[Any]] = []  # [next_due, period_s, callback]
+        self.late_s = 0.0  # of the timer callback running: how long after its slot it was called [s]
         self.stopping = False
         self.reload_requested = False
         self._old: dict[int, Any] = {}
@@ -436,6 +437,10 @@ class Loop:
         self._handlers[sock] = handler
 
     def every(self, period_s: float, callback: Callable[[], None]) -> None:
+        """Call `callback` every period_s [s], on a fixed grid: a late call does not move the
+        next ones, and the slots a long stall missed are skipped, not made up in a burst. While the
+        callback runs, `late_s` says how long [s] after its slot it was called (the servo's
+        setpoints stand for the slots of this grid: app/arm/cycle.py)."""
         self._timers.append([time.monotonic() + period_s, period_s, callback])
 
     def stop(self) -> None:
@@ -462,7 +467,10 @@ class Loop:
             now = time.monotonic()
             for timer in self._timers:
                 if timer[0] <= now and not self.stopping:
-                    timer[0] = max(timer[0] + timer[1], now)
+                    missed = (now - timer[0]) // timer[1]  # whole slots past, beside the one due
+                    slot = timer[0] + timer[1] * missed  # the slot this call stands for
+                    timer[0] = slot + timer[1]
+                    self.late_s = time.monotonic() - slot
                     timer[2]()
             if self.reload_requested and not self.stopping:
                 self.reload_requested = False

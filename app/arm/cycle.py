@@ -8,42 +8,27 @@ SYNC missed means one period more. So the setpoints must stand for times one per
 the cycle: sampled at those, a cycle 1 ms late on a 4 ms period would ask the motor for 25 %
 more speed for one period, and the next one for less (measured here: the reported joint
 velocities twice as rough at real time as on a slowed clock, and the racket 0.16 m/s off the
-planned stroke's velocity at the worst returns). The limiter, the simulated drives and the
-servo's sampling all count a cycle so.
+planned stroke's velocity at the worst returns).
+
+The servo loop's timer runs on a fixed grid of the monotonic clock (services/transport.py,
+EventLoop.every): a cycle run late is still its own slot's, the slots a stall missed are
+skipped, and the loop says how late each call runs after its slot (`Node.tick_late_s`), so
+the servo samples at its slot's time. The limiter and the simulated drives count the time
+between two SYNCs in periods (`cycle_time`), a gap counted as a missed slot only when it is
+well over a period (a late cycle is followed by one on time, so gaps a period and a few
+milliseconds long are common; two slots in one period never are).
 """
 
 from __future__ import annotations
 
+import math
+
 MAX_GAP_PERIODS = 4  # a longer gap between servo cycles counts as this many periods
-EPS_S = 1e-9  # [s] what floating point leaves of a time exactly half a period off
+LATE_SHARE = 0.75  # a gap up to this share of a period over a whole number of periods is a late cycle
 
 
 def cycle_time(elapsed_s: float, period_s: float) -> float:
-    """The time a servo cycle stands for [s]: the time since the last one in whole periods (at
-    least one, at most MAX_GAP_PERIODS: a long silence is not one big step)."""
-    return period_s * min(max(round(elapsed_s / period_s), 1), MAX_GAP_PERIODS)
-
-
-class SyncGrid:
-    """The times the servo's cycles stand for [s]: each one cycle_time after the last, while that
-    is within half a period of the clock. Otherwise (a cycle early after a late one, which would
-    push the grid ahead; a silence longer than MAX_GAP_PERIODS) back onto the clock, never less
-    than half a period after the last: that one cycle is off the grid, and counted."""
-
-    def __init__(self, period_s: float) -> None:
-        self.period_s = period_s
-        self.t: float | None = None
-        self.off_grid = 0  # cycles that could not stand for whole periods
-
-    def advance(self, now: float) -> float:
-        """The time [s] the cycle run at `now` stands for."""
-        if self.t is None:
-            self.t = now
-            return now
-        t = self.t + cycle_time(now - self.t, self.period_s)
-        half = 0.5 * self.period_s
-        if abs(t - now) > half + EPS_S:
-            t = max(now, self.t + half)
-            self.off_grid += 1
-        self.t = t
-        return t
+    """The time [s] a servo cycle elapsed_s after the last stands for: whole periods (a late
+    cycle is its slot's; at least one, at most MAX_GAP_PERIODS: a long silence is not one big step)."""
+    periods = math.floor(elapsed_s / period_s + (1.0 - LATE_SHARE))
+    return period_s * min(max(periods, 1), MAX_GAP_PERIODS)

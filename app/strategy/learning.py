@@ -9,6 +9,12 @@ differ from those made without: with use_correction the planner solves dV_out = 
 as a damped fixed point, and the memory tells the strokes apart. A half-life (in returns)
 can also let older records fade when the world drifts.
 
+A return whose landing residual is more than outlier_gate_m from what a confident estimate
+expects there is a stroke that went wrong (the racket off its plan: a servo cycle missed at
+the hit), not the world: it is not learned from (counted), as a Kalman filter gates an
+innovation beyond its bound. From the outlier_run-th such return in a row on they are learned
+all the same: then the world has changed (a new rubber), and the gate must not lock the memory on the old one.
+
 Control laws (V_out: nominal outgoing velocity, dt_re: the return's flight time to the table):
     none:  no correction
     y:     V'_outy = V_outy - k_vy dP^_y / dt_re                            (paper, first experiment)
@@ -61,6 +67,8 @@ class LearningConfig:
     ridge: float = param(ge=0.0)
     half_life_returns: float = param(ge=0.0)  # older records weigh less (0: never forget)
     max_residual_m: float = param(gt=0.0, le=2.0)  # a record whose landing residual is larger is not learned from
+    outlier_gate_m: float = param(ge=0.0, le=1.0)  # a residual this far from a confident estimate is a slip (0: off)
+    outlier_run: int = param(ge=1, le=100)  # this many slips in a row are learned: the world changed
     feature_weights: tuple[float, ...] = param(length=13, ge=0.0)  # one per ALL_FEATURES
     feature_floor: tuple[float, ...] = param(length=13, gt=0.0)  # smallest scale of each feature
 
@@ -107,6 +115,8 @@ class Learner:
         pick = [ALL_FEATURES.index(name) for name in self.names]
         self._weights = np.array(cfg.feature_weights)[pick]
         self._floor = np.array(cfg.feature_floor)[pick]
+        self.outliers = 0  # records not learned from: residuals far off a confident estimate
+        self._slips_in_row = 0
         self.rebuild()
 
     def rebuild(self) -> None:
@@ -119,12 +129,16 @@ class Learner:
         self._built_at = len(self.memory)
 
     def add(self, record: ReturnRecord) -> bool:
-        """Learn from one record; False if it cannot be used (outside the memory's bounds)."""
+        """Learn from one record; False if it cannot be used (outside the memory's bounds) or is a
+        slip (far off a confident estimate, and not one of outlier_run in a row)."""
         if not self.memory.usable(record):
             self.memory.refused += 1
             return False
-        self.memory.add(record)
         q = query(record.p_rein, record.v_rein, record.w_rein, record.target_xy, record.dv_out, self.cfg)
+        if self._slip(q, record.residual_xy):
+            self.outliers += 1
+            return False
+        self.memory.add(record)
         self.estimator.add(q, record.residual_xy)
         if len(self.memory) >= 2 * max(self._built_at, 16):  # the spread is worth re-measuring
             self.rebuild()
@@ -132,6 +146,17 @@ class Learner:
 
     def estimate(self, q: np.ndarray) -> Estimate:
         return self.estimator.estimate(q)
+
+    def _slip(self, q: np.ndarray, residual_xy: np.ndarray) -> bool:
+        gate = self.cfg.outlier_gate_m
+        if gate <= 0.0:
+            return False
+        est = self.estimator.estimate(q)
+        if est.confidence < self.cfg.min_confidence or np.linalg.norm(residual_xy - est.dp) <= gate:
+            self._slips_in_row = 0
+            return False
+        self._slips_in_row += 1
+        return self._slips_in_row < self.cfg.outlier_run
 
 
 def law_matrix(law: Law, dt_re: float, jacobian: np.ndarray, cfg: LearningConfig) -> np.ndarray:

@@ -13,7 +13,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.arm.cycle import SyncGrid
 from app.arm.kinematics import ArmModel
 from app.arm.servo_link import ServoLink
 from app.arm.sim_drives import DriveBank
@@ -118,19 +117,20 @@ def test_a_strike_is_tracked_by_the_drives_within_1_cm_of_its_path(slowed_link, 
 
 
 def test_a_late_host_cycle_keeps_the_joint_speed_of_the_trajectory(slowed_link):
-    """Cycles sample the trajectory on the SYNC grid, as the servo does (app/arm/cycle.py); one
+    """Cycles sample the trajectory at their timer slots, as the servo does (app/arm/cycle.py); one
     comes 3 periods late (a busy host): the limiter sees the same speed over those periods and
     the drives run for them."""
     link, clock = slowed_link, slowed_link.clock
     q0 = link.bring_up()
     v = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # rad/s
     t0 = clock.at(time.time())
-    grid, wall_period, start = SyncGrid(link.period), clock.wall_period(link.period), time.time()
+    wall_period, start = clock.wall_period(link.period), time.time()
     speeds = []
     for k in range(40):
-        time.sleep(max(0.0, start + (k + 1 + 2 * (k >= 25)) * wall_period - time.time()))  # a timer's schedule
+        slot = start + (k + 1 + 2 * (k >= 25)) * wall_period  # a timer's grid; two slots missed at k = 25
+        time.sleep(max(0.0, slot - time.time()))
         now = clock.at(time.time())
-        link.cycle(q0 + v * (grid.advance(now) - t0), now)
+        link.cycle(q0 + v * (clock.at(slot) - t0), now)  # sampled at the slot, as the servo does
         assert wait_for(lambda now=now: link.sampled_at() >= now - 1e-3, 1.0)
         speeds.append(link.velocities()[0])
     assert not link.limiter.counts
@@ -148,12 +148,13 @@ def test_slowed_drives_run_in_simulated_time(slowed_link):
     q0 = link.bring_up()
     v = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # rad/s of simulated time
     t0 = clock.at(time.time())
-    grid, wall_period, start = SyncGrid(link.period), clock.wall_period(link.period), time.time()
+    wall_period, start = clock.wall_period(link.period), time.time()
     speeds = []
     for k in range(30):
-        time.sleep(max(0.0, start + (k + 1) * wall_period - time.time()))
+        slot = start + (k + 1) * wall_period
+        time.sleep(max(0.0, slot - time.time()))
         wall = time.time()
-        link.cycle(q0 + v * (grid.advance(clock.at(wall)) - t0), clock.at(wall))
+        link.cycle(q0 + v * (clock.at(slot) - t0), clock.at(wall))
         assert wait_for(lambda wall=wall: link.sampled_at() >= clock.at(wall) - 1e-3, 1.0)
         speeds.append(link.velocities()[0])
         assert link.check(clock.at(wall)) == ""  # heartbeats are judged in simulated seconds too

@@ -11,7 +11,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.arm.cycle import SyncGrid
 from app.arm.kinematics import ArmModel
 from app.arm.servo_link import ServoLink
 from app.arm.units import JointUnits
@@ -51,12 +50,11 @@ def test_the_servo_reads_joint_speeds_in_either_velocity_unit(cfg, unit):
         q0 = link.bring_up()
         v = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # rad/s: 95.5 motor rpm
         t0 = time.time()
-        grid = SyncGrid(link.period)
         speeds = []
         for k in range(60):
-            now = time.time()
-            link.cycle(q0 + v * (grid.advance(now) - t0), now)  # on the SYNC grid, as the servo samples
-            time.sleep(max(0.0, t0 + (k + 1) * link.period - time.time()))
+            slot = t0 + k * link.period  # a timer's grid: sampled at the slot, as the servo does
+            time.sleep(max(0.0, slot - time.time()))
+            link.cycle(q0 + v * (slot - t0), time.time())
             speeds.append(link.velocities()[0])
         assert np.median(speeds[20:]) == pytest.approx(0.5, rel=0.1)
     finally:

@@ -163,3 +163,25 @@ def test_a_command_whose_last_knot_ends_the_fade_takes_over_without_crashing(cfg
         assert node.current.traj.cmd.kind == second.kind
     finally:
         node.close()
+
+
+def test_a_late_cycle_samples_the_stroke_one_period_after_its_slot_not_after_the_moment_it_ran(cfg, now):
+    """The loop says the cycle runs 1.5 ms after its slot (tick_late_s): the setpoint is the
+    stroke's one period after the slot, so setpoints stay whole periods apart (app/arm/cycle.py)."""
+    node = node_for(cfg)
+    sent: list[np.ndarray] = []
+    cycle = node.link.cycle
+    node.link.cycle = lambda q, t: (sent.append(np.array(q)), cycle(q, t))[1]
+    try:
+        cmd = strike_command(node, now)
+        node.on_message(cmd, now)
+        period = node.tick_period_s
+        for k in range(20):
+            leased_tick(node, now + k * period)
+        node.tick_late_s = 0.0015
+        leased_tick(node, now + 20 * period + 0.0015)
+        plain = Trajectory(cmd)
+        assert sent[-1] == pytest.approx(plain.at(now + 21 * period), abs=1e-5)
+        assert np.max(np.abs(sent[-1] - plain.at(now + 21 * period + 0.0015))) > 1e-3  # not where it ran
+    finally:
+        node.close()

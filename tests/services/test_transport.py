@@ -12,6 +12,7 @@ import time
 from dataclasses import replace
 
 import msgpack
+import numpy as np
 import pytest
 import zmq
 
@@ -143,6 +144,30 @@ def test_loop_runs_handlers_and_timers_and_stops_from_another_thread(ctx, tmp_pa
     assert 0.9 < time.monotonic() - start < 3.0
     assert len(ticks) >= 20
     assert got
+
+
+def test_a_timer_keeps_its_grid_skips_what_a_stall_missed_and_says_how_late_each_call_is():
+    """The servo's setpoints stand for the slots of this grid (app/arm/cycle.py)."""
+    loop = Loop(handle_signals=False)
+    period, calls = 0.01, []
+    start = time.monotonic()
+
+    def tick() -> None:
+        now = time.monotonic()
+        calls.append((now, now - loop.late_s))  # (when, the slot it stands for; late_s was taken just before)
+        if len(calls) == 5:
+            time.sleep(0.035)  # a stall: slots 6 and 7 are missed, the next call stands for slot 8
+        if len(calls) == 12:
+            loop.stop()
+
+    loop.every(period, tick)
+    loop.run()
+    loop.close()
+    slots = np.array([slot for _, slot in calls]) - start
+    steps = np.diff(slots) / period
+    assert np.all(np.abs(steps - np.round(steps)) < 0.01) and np.all(steps > 0.99)  # whole periods, on the grid
+    assert np.round(steps).sum() == 13 and np.round(steps).max() == 3  # the stall's slots skipped, no burst
+    assert all(0.0 <= when - slot < period for when, slot in calls[6:])
 
 
 SERVICE = textwrap.dedent(

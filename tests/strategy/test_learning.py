@@ -82,3 +82,41 @@ def test_the_learner_standardises_and_learns_from_every_new_record(cfg):
         est = learner.estimate(q)
         assert est.confidence > 0.5
         assert est.dp[1] == pytest.approx(0.25 + 0.1 * (vy + 5.0), abs=0.01)
+
+
+def learned_world(cfg, n: int = 40) -> Learner:
+    """A learner that has seen n returns of a world whose residual is (0.01, 0.25) m."""
+    learner = Learner(Memory(":memory:"), cfg.strategy.learning)
+    for i in range(n):
+        learner.add(replace(record(i), residual_xy=np.array([0.01, 0.25])))
+    return learner
+
+
+def test_a_stroke_that_slipped_is_not_learned_and_is_counted(cfg):
+    """A landing 30 cm off what a confident estimate expects (the racket off its plan) teaches
+    the memory nothing about the world; the estimate there stays."""
+    learner = learned_world(cfg)
+    q = np.array([0.1, 0.3, 0.0, -5.0, 1.0, 0.0, 0.45, 0.0, 0.0, 0.0])
+    assert learner.estimate(q).confidence >= cfg.strategy.learning.min_confidence
+    assert not learner.add(replace(record(50), residual_xy=np.array([0.01, -0.05])))
+    assert learner.outliers == 1 and len(learner.memory) == 40
+    assert learner.add(replace(record(51), residual_xy=np.array([0.02, 0.27])))  # within the gate: learned
+    assert learner.estimate(q).dp[1] == pytest.approx(0.25, abs=0.01)
+
+
+def test_a_world_that_changed_is_learned_after_outlier_run_slips_in_a_row(cfg):
+    learner = learned_world(cfg)
+    run = cfg.strategy.learning.outlier_run
+    changed = [learner.add(replace(record(50 + i), residual_xy=np.array([0.01, 0.0]))) for i in range(run + 2)]
+    assert changed == [False] * (run - 1) + [True] * 3
+    assert learner.outliers == run - 1
+
+
+def test_without_a_confident_estimate_every_usable_record_is_learned(cfg):
+    learner = Learner(Memory(":memory:"), cfg.strategy.learning)
+    assert learner.add(replace(record(0), residual_xy=np.array([0.3, -0.4])))  # the first ever: nothing to gate on
+    off = replace(cfg.strategy.learning, outlier_gate_m=0.0)
+    learner = Learner(Memory(":memory:"), off)
+    for i in range(40):
+        learner.add(replace(record(i), residual_xy=np.array([0.01, 0.25])))
+    assert learner.add(replace(record(50), residual_xy=np.array([0.01, -0.05]))) and learner.outliers == 0
