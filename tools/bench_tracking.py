@@ -3,7 +3,8 @@
 tracking.real_data, for each data set (tt3d: rallies of two players; spindoe: a launcher's
 heavy spins, with each flight's spin measured): the set split in two halves (recorded.py),
 the set-up calibrated on the fitting half only (`ttbot calibrate table`: the surface plane,
-its restitution, the net; `ttbot calibrate flight --fit k_d`: the drag), then this tracker
+its restitution, the net; `ttbot calibrate flight --fit k_d`: the drag; `ttbot calibrate
+tracker`: the spin prior, spin_prior.py), then this tracker
 and the polynomial baseline (baseline.py) scored on both halves at 100, 200 and 300 ms before
 the crossing of y = -1.2 m; for spindoe also the spin estimate against the measured spins.
 The flight model's other constants (lift, friction) are the default config's, fitted on the
@@ -35,10 +36,11 @@ from app.physics.model import BallState, PhysicsParams
 from app.physics.trajectory import Stop, fly
 from app.sim.ball_states import shared_data_dir
 from app.tracking.evaluation import evaluate, spin_summary, summarise
-from app.tracking.filter import BallTracker
+from app.tracking.filter import BallTracker, TrackerConfig
 from app.tracking.flight_fit import fit_flights
 from app.tracking.hitting import predict_hit
 from app.tracking.recorded import Recorded, load_set
+from app.tracking.spin_prior import choose_spin_prior
 from app.tracking.table_fit import apply, calibrate_table
 from tools.bench import Case
 
@@ -46,6 +48,7 @@ HORIZONS_S = (0.1, 0.2, 0.3)
 PLANE_Y_M = -1.2
 SETS = ("tt3d-trajectories", "spindoe-trajectories")
 LIFT_AND_FRICTION = ("k_m", "lift_saturation_s", "friction")
+LONG_TRACK = 30  # samples (0.17 s at tt3d's 180 Hz, 0.21 s at spindoe's 143 Hz)
 START = BallState.of(0.0, [0.2, 1.3, 0.30], [-0.3, -6.0, 1.0], [60.0, -20.0, 30.0])
 
 
@@ -94,6 +97,9 @@ class _SetUp:
         physics = replace(cfg.physics, table=table)
         self.drag = fit_flights(self.fitting, physics, ("k_d",), use_measured_spins=False)
         self.physics = physics if self.drag is None else self.drag.physics(physics)
+        bounces = cfg.hitting.bounces_allowed
+        self.spin_prior = choose_spin_prior(self.fitting, self.physics, cfg.tracker, PLANE_Y_M, bounces)
+        self.tracker = cfg.tracker if self.spin_prior is None else self.spin_prior.tracker(cfg.tracker)
 
     def calibration(self) -> dict:
         s, d = self.surface, self.drag
@@ -106,6 +112,11 @@ class _SetUp:
             "has_net": self.physics.table.has_net,
             "k_d": d and round(d.constants["k_d"], 4),
             "k_d_flights": d and d.flights,
+            "sigma_spin0_radps": self.tracker.sigma_spin0_radps,
+            "spin_prior_medians_m": self.spin_prior
+            and {f"{k:g}": v and round(v, 4) for k, v in self.spin_prior.medians_m.items()},
+            "spin_prior_beats_config": self.spin_prior
+            and {f"{k:g}": round(v, 2) for k, v in self.spin_prior.beats_config.items()},
         }
 
 
@@ -121,11 +132,13 @@ def _setup(cfg: Config, name: str) -> _SetUp | None:
     return _SETUPS[key]
 
 
-def _scores(flights: list[Recorded], physics: PhysicsParams, cfg: Config, spin: bool) -> dict:
-    errors, skipped = evaluate(flights, physics, cfg.tracker, PLANE_Y_M, HORIZONS_S, cfg.hitting.bounces_allowed)
+def _scores(flights: list[Recorded], physics: PhysicsParams, cfg: Config, tracker: TrackerConfig, spin: bool) -> dict:
+    errors, skipped = evaluate(flights, physics, tracker, PLANE_Y_M, HORIZONS_S, cfg.hitting.bounces_allowed)
     out: dict = {"not_scored": skipped}
     for predictor in ("tracker", "baseline"):
         out[predictor] = {f"{int(h * 1000)}ms": summarise(errors, h, predictor) for h in HORIZONS_S}
+        # the flights seen long enough by then: how much of a half's figure is its short tracks
+        out[predictor][f"200ms_from_{LONG_TRACK}_samples"] = summarise(errors, 0.2, predictor, LONG_TRACK)
     if spin:
         out["spin"] = {f"{int(h * 1000)}ms": spin_summary(errors, h) for h in HORIZONS_S}
     return out
@@ -135,7 +148,7 @@ def _real_data(cfg: Config) -> Callable[[], object]:
     setup = _setup(cfg, SETS[0])
     if setup is None:
         return lambda: None
-    return lambda: evaluate(setup.held_out, setup.physics, cfg.tracker, PLANE_Y_M, HORIZONS_S)
+    return lambda: evaluate(setup.held_out, setup.physics, setup.tracker, PLANE_Y_M, HORIZONS_S)
 
 
 def _real_figures(cfg: Config) -> dict:
@@ -148,8 +161,8 @@ def _real_figures(cfg: Config) -> dict:
         spin = name.startswith("spindoe")
         out[name] = {
             "calibration": setup.calibration(),
-            "fitting": _scores(setup.fitting, setup.physics, cfg, spin),
-            "held_out": _scores(setup.held_out, setup.physics, cfg, spin),
+            "fitting": _scores(setup.fitting, setup.physics, cfg, setup.tracker, spin),
+            "held_out": _scores(setup.held_out, setup.physics, cfg, setup.tracker, spin),
         }
     return out
 
@@ -178,7 +191,7 @@ def _transfer_figures(cfg: Config) -> dict:
             "flights": fit.flights,
             "rejected": len(fit.rejected),
             "rms_median_m": round(fit.rms_median_m, 4),
-            "scored_held_out": _scores(t.held_out, physics, cfg, spin=False)["tracker"],
+            "scored_held_out": _scores(t.held_out, physics, cfg, t.tracker, spin=False)["tracker"],
         }
     return out
 

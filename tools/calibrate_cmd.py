@@ -5,6 +5,9 @@
   flights' bounces (app/tracking/table_fit.py).
 - `ttbot calibrate flight FILE... [--spins CSV] [--fit KEYS]`: the flight model's constants
   fitted to recorded flights (app/tracking/flight_fit.py), with the table of the config.
+- `ttbot calibrate tracker FILE... [--plane-y M]`: the tracker's spin prior for the set-up's
+  balls (app/tracking/spin_prior.py), with the table and flight model of the config (give it
+  the overlays of the two above with --config).
 
 Recorded files are CSV t,x,y,z (recorded.py); bad rows are skipped and counted on stderr, a
 file with too few usable rows is skipped and named, and no usable file at all is one error
@@ -29,6 +32,7 @@ from app.perception.camera import write_calibration
 from app.perception.chessboard import calibrate_intrinsics, calibrate_stereo
 from app.tracking.flight_fit import BOUNDS, fit_flights
 from app.tracking.recorded import Recorded, RowCounts, read_flights, read_spins
+from app.tracking.spin_prior import CANDIDATES_RADPS, HORIZON_S, MIN_SCORED, choose_spin_prior
 from app.tracking.table_fit import calibrate_table, has_net, overlay
 
 MIN_ROWS = 10  # a recorded file with fewer usable rows is no flight
@@ -70,6 +74,13 @@ def register(sub, common: argparse.ArgumentParser) -> dict:
         metavar="KEYS",
         help=f"constants to fit, of {', '.join(BOUNDS)} (default {FLIGHT_KEYS})",
     )
+    tracker = actions.add_parser(
+        "tracker", parents=[common], help="the tracker's spin prior chosen on recorded flights (prints the overlay)"
+    )
+    tracker.add_argument("files", nargs="+", type=Path, metavar="FILE", help="recorded flights, CSV t,x,y,z")
+    tracker.add_argument(
+        "--plane-y", type=float, metavar="M", help="hitting plane the flights are scored at (default: the config's)"
+    )
     p.add_argument("--camera", help="camera name, e.g. ca")
     p.add_argument("--images", help="glob of that camera's chessboard images")
     p.add_argument("--pair", help="second camera of a stereo pair, e.g. cb")
@@ -84,7 +95,12 @@ def register(sub, common: argparse.ArgumentParser) -> dict:
     p.add_argument("--square", type=float, metavar="M", help="square size [m]")
     p.add_argument("--stereo-square", type=float, metavar="M", help="square size of the stereo board [m]")
     p.add_argument("--out", type=Path, metavar="DIR", help="folder for the OpenCV YAML files")
-    return {"calibrate": run, "calibrate table": run_table, "calibrate flight": run_flight}
+    return {
+        "calibrate": run,
+        "calibrate table": run_table,
+        "calibrate flight": run_flight,
+        "calibrate tracker": run_tracker,
+    }
 
 
 def _flights(paths: list[Path], spins: dict[str, np.ndarray] | None = None) -> Iterator[Recorded]:
@@ -149,6 +165,32 @@ def run_flight(args: argparse.Namespace, cfg: Config) -> int:
         f"C_L,max {fit.lift_coefficient_max(cfg.physics):.3f}"
     )
     print(fit.overlay())
+    return 0
+
+
+def run_tracker(args: argparse.Namespace, cfg: Config) -> int:
+    plane_y = cfg.hitting.plane_y_m if args.plane_y is None else args.plane_y
+    if not -3.0 <= plane_y <= 0.0:  # also refuses NaN
+        raise ConfigError("--plane-y", "", "a hitting plane between -3 and 0 m", args.plane_y)
+    flights = list(itertools.islice(_flights(args.files), MAX_FIT_FLIGHTS))
+    choice = choose_spin_prior(flights, cfg.physics, cfg.tracker, plane_y, cfg.hitting.bounces_allowed)
+    if choice is None:
+        raise ConfigError(
+            ", ".join(map(str, args.files)),
+            "files",
+            f"{MIN_SCORED} flights or more crossing y = {plane_y:g} m with {HORIZON_S * 1000:.0f} ms of track before",
+            f"fewer in {len(flights)} flights",
+        )
+    scores = ", ".join(
+        f"{s:g}: {'-' if m is None else f'{m * 100:.2f}'} cm ({choice.beats_config[s]:.0%})"
+        for s, m in choice.medians_m.items()
+    )
+    print(
+        f"# {choice.flights} flights scored {HORIZON_S * 1000:.0f} ms before y = {plane_y:g} m; median position error "
+        f"by sigma_spin0_radps (share of resamplings better than the config's {cfg.tracker.sigma_spin0_radps:g}): "
+        f"{scores}; candidates {', '.join(f'{c:g}' for c in CANDIDATES_RADPS)}"
+    )
+    print(choice.overlay())
     return 0
 
 

@@ -55,6 +55,7 @@ class PredictionError:
     before_bounce: bool  # the prediction was made before the recorded flight's table contact
     spin_relative: float | None = None  # |w_perp est - w_perp measured| / |w_perp measured|
     spin_angle_deg: float | None = None  # angle between the two
+    samples: int = 0  # observations the predictor had seen by then
 
 
 @dataclass(frozen=True)
@@ -87,30 +88,31 @@ def evaluate_flight(
             h = pending.pop(0)
             if k >= MIN_HISTORY:
                 before = bool(flight.t[k - 1] < t_bounce)
-                out += _score(flight, tracker, baseline, h, crossing, plane_y, bounces_allowed, before)
+                out += _score(flight, tracker, baseline, h, crossing, plane_y, bounces_allowed, before, k)
         tracker.update(float(t), z)
         baseline.update(float(t), z)
     return FlightScore(out, None)
 
 
-def _score(flight, tracker, baseline, horizon, crossing, plane_y, bounces_allowed, before) -> list[PredictionError]:
+def _score(flight, tracker, baseline, horizon, crossing, plane_y, bounces_allowed, before, k) -> list[PredictionError]:
     out = []
     pred = predict_hit(tracker, plane_y, bounces_allowed)
     spin = _spin_error(flight, tracker) if before and pred is not None else (None, None)
-    out.append(_error(flight.name, "tracker", horizon, pred and (pred.t_hit, pred.p_hit), crossing, before, spin))
+    out.append(_error(flight.name, "tracker", horizon, pred and (pred.t_hit, pred.p_hit), crossing, before, spin, k))
     base = baseline.predict(plane_y, bounces_allowed)
-    out.append(_error(flight.name, "baseline", horizon, base and (base.t, base.p), crossing, before, (None, None)))
+    out.append(_error(flight.name, "baseline", horizon, base and (base.t, base.p), crossing, before, (None, None), k))
     return out
 
 
-def _error(name, predictor, horizon, pred, crossing, before, spin) -> PredictionError:
+def _error(name, predictor, horizon, pred, crossing, before, spin, k) -> PredictionError:
     t_cross, p_cross = crossing
     if pred is None:
-        return PredictionError(name, predictor, horizon, np.inf, np.inf, np.inf, before)
+        return PredictionError(name, predictor, horizon, np.inf, np.inf, np.inf, before, samples=k)
     t_hit, p_hit = pred
     err = p_hit - p_cross
     late = t_hit - t_cross
-    return PredictionError(name, predictor, horizon, float(np.hypot(err[0], err[2])), abs(late), late, before, *spin)
+    position = float(np.hypot(err[0], err[2]))
+    return PredictionError(name, predictor, horizon, position, abs(late), late, before, *spin, samples=k)
 
 
 def _spin_error(flight: Recorded, tracker: BallTracker) -> tuple[float | None, float | None]:
@@ -152,17 +154,22 @@ def _finite(x: float) -> float | None:  # a miss counts as infinitely wrong; JSO
     return float(x) if np.isfinite(x) else None
 
 
-def summarise(errors: list[PredictionError], horizon_s: float, predictor: Predictor = "tracker") -> dict:
-    e = [x for x in errors if x.horizon_s == horizon_s and x.predictor == predictor]
+def summarise(
+    errors: list[PredictionError], horizon_s: float, predictor: Predictor = "tracker", min_samples: int = 0
+) -> dict:
+    """Medians and p90 at one horizon, of the flights whose predictor had seen min_samples or more."""
+    e = [x for x in errors if x.horizon_s == horizon_s and x.predictor == predictor and x.samples >= min_samples]
     if not e:
         return {"flights": 0}
     pos = np.array([x.position_m for x in e])
     tim = np.array([x.timing_s for x in e])
+    late = np.array([x.late_s for x in e if np.isfinite(x.late_s)])
     return {
         "flights": len(e),
         "position_median_m": _finite(np.median(pos)),
         "position_p90_m": _finite(np.percentile(pos, 90, method="nearest")),
         "timing_median_s": _finite(np.median(tim)),
+        "late_median_s": _finite(np.median(late)) if late.size else None,  # > 0: predicted after the crossing
         "missed": int(np.sum(~np.isfinite(pos))),
         "before_bounce": sum(x.before_bounce for x in e),
     }

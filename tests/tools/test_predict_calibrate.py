@@ -1,4 +1,4 @@
-"""`ttbot predict` and `ttbot calibrate table|flight` on recorded flights, and on bad input.
+"""`ttbot predict` and `ttbot calibrate table|flight|tracker` on recorded flights, and on bad input.
 
 Every bad input ends in one clear line and exit status 2, or a counted skip; never a
 traceback or a hang. Model-made flights stand in for recordings (their truth is known).
@@ -227,3 +227,30 @@ def test_calibrate_flight_with_bad_arguments_is_one_error_line(one_flight, tmp_p
     assert code == 2 and "a spin for every flight" in err
     code, _, err = run(capsys, "calibrate", "flight", str(one_flight))
     assert code == 2 and "three flights" in err
+
+
+def test_calibrate_tracker_prints_the_spin_prior_overlay_the_config_takes(cfg, tmp_path, capsys):
+    rng = np.random.default_rng(4)
+    paths = []
+    for k in range(4):
+        start = BallState.of(0.0, [0.1, 1.2, 0.3], [0.0, rng.uniform(-7.5, -6.5), 0.8], [rng.normal(0, 60), 0, 0])
+        paths.append(write(tmp_path / f"{k}.csv", flight_rows(cfg.physics, start, 0.5, sigma_m=0.002, seed=k)))
+    code, out, err = run(capsys, "calibrate", "tracker", *map(str, paths))
+    assert code == 0, err
+    assert out.startswith("# 4 flights scored 200 ms before y = -1.2 m")
+    overlay = tmp_path / "tracker.toml"
+    overlay.write_text(out)
+    from app.config import load_config
+
+    chosen = float(out.split("sigma_spin0_radps = ")[1])
+    assert load_config([str(overlay)]).tracker.sigma_spin0_radps == chosen
+
+
+def test_calibrate_tracker_on_too_few_flights_or_a_bad_plane_is_one_error_line(one_flight, tmp_path, capsys):
+    code, out, err = run(capsys, "calibrate", "tracker", str(one_flight))
+    assert code == 2 and out == "" and "3 flights or more crossing y = -1.2 m" in err
+    code, _, err = run(capsys, "calibrate", "tracker", "--plane-y", "nan", str(one_flight))
+    assert code == 2 and "--plane-y" in err and "Traceback" not in err
+    empty = write(tmp_path / "empty.csv", [], header="t,x,y,z")
+    code, _, err = run(capsys, "calibrate", "tracker", str(empty))
+    assert code == 2 and err.strip().splitlines()[-1].startswith("ttbot: error:")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -89,3 +91,18 @@ def test_the_baseline_follows_a_flight_without_spin_and_sees_the_bounce(cfg):
     assert baseline.bounces == 1
     pred = baseline.predict(-1.2, 1)
     assert np.hypot(*(pred.p - truth.state.p)[[0, 2]]) < 0.01 and abs(pred.t - truth.state.t) < 0.002
+
+
+def test_the_summaries_can_keep_only_the_flights_seen_long_enough_and_say_the_timing_bias():
+    errors = [replace(_error("tracker", 0.01, 0.002), samples=40), replace(_error("tracker", 0.05, -0.004), samples=10)]
+    assert summarise(errors, 0.2)["late_median_s"] == pytest.approx(-0.001)
+    long = summarise(errors, 0.2, min_samples=30)
+    assert long["flights"] == 1 and long["position_median_m"] == pytest.approx(0.01)
+    assert long["late_median_s"] == pytest.approx(0.002)
+
+
+def test_each_score_says_how_many_samples_the_predictors_had(cfg):
+    errors = evaluate_flight(recorded(cfg, LIGHT, 0.6), cfg.physics, cfg.tracker, -1.2, (0.1, 0.2)).errors
+    by = {(e.predictor, e.horizon_s): e.samples for e in errors}
+    assert by["tracker", 0.2] == by["baseline", 0.2] < by["tracker", 0.1]
+    assert by["tracker", 0.2] > 20

@@ -1,7 +1,8 @@
 """Hitting-plane prediction and the spin estimate on recorded real flights, with loose bounds.
 
-Each set is calibrated on its fitting half (the table; the drag) and scored on its held-out
-half only, as `ttbot bench --case tracking.real_data` does; the figures are there.
+Each set is calibrated on its fitting half (the table; the drag; the tracker's spin prior) and
+scored on its held-out half only, as `ttbot bench --case tracking.real_data` does; the figures
+are there.
 """
 
 from __future__ import annotations
@@ -13,27 +14,41 @@ import pytest
 from app.tracking.evaluation import evaluate, spin_summary, summarise
 from app.tracking.flight_fit import fit_flights
 from app.tracking.recorded import load_set
+from app.tracking.spin_prior import choose_spin_prior
 from app.tracking.table_fit import apply, calibrate_table
 
 HORIZONS_S = (0.1, 0.2, 0.3)
 
 
-def _held_out_errors(cfg, folder):
+def _calibrated(cfg, folder):
+    """The held-out half's errors with the set-up calibrated on the fitting half, and the spin
+    prior chosen there."""
     fitting, held_out = load_set(folder).halves()
     surface = calibrate_table(fitting, cfg.physics.table, cfg.physics.ball.radius_m)
     physics = replace(cfg.physics, table=apply(surface, cfg.physics.table))
     physics = fit_flights(fitting, physics, ("k_d",), use_measured_spins=False).physics(physics)
-    return evaluate(held_out, physics, cfg.tracker, -1.2, HORIZONS_S)[0]
+    prior = choose_spin_prior(fitting, physics, cfg.tracker, -1.2)
+    return evaluate(held_out, physics, prior.tracker(cfg.tracker), -1.2, HORIZONS_S)[0], prior
 
 
 @pytest.fixture(scope="module")
-def tt3d(cfg, shared_data):
-    return _held_out_errors(cfg, shared_data / "tt3d-trajectories")
+def tt3d_calibrated(cfg, shared_data):
+    return _calibrated(cfg, shared_data / "tt3d-trajectories")
 
 
 @pytest.fixture(scope="module")
-def spindoe(cfg, shared_data):
-    return _held_out_errors(cfg, shared_data / "spindoe-trajectories")
+def spindoe_calibrated(cfg, shared_data):
+    return _calibrated(cfg, shared_data / "spindoe-trajectories")
+
+
+@pytest.fixture(scope="module")
+def tt3d(tt3d_calibrated):
+    return tt3d_calibrated[0]
+
+
+@pytest.fixture(scope="module")
+def spindoe(spindoe_calibrated):
+    return spindoe_calibrated[0]
 
 
 @pytest.mark.parametrize("data", ["tt3d", "spindoe"])
@@ -43,7 +58,13 @@ def test_the_tracker_beats_the_polynomial_baseline_200_ms_ahead_on_flights_it_wa
     assert tracker["flights"] >= 25
     assert tracker["position_median_m"] < 0.9 * baseline["position_median_m"]
     assert tracker["timing_median_s"] < 0.8 * baseline["timing_median_s"]
-    assert tracker["position_median_m"] < {"tt3d": 0.04, "spindoe": 0.055}[data]  # bench: 3.1 and 4.3 cm
+    assert tracker["position_median_m"] < {"tt3d": 0.04, "spindoe": 0.045}[data]  # bench: 3.2 and 3.7 cm
+
+
+def test_the_launchers_heavy_spins_get_a_wider_spin_prior_than_the_rally_balls(tt3d_calibrated, spindoe_calibrated):
+    """Chosen on each set's fitting half: spindoe's spins (200 rad/s and more) want a wider
+    prior than the configured 100 rad/s; tt3d's rallies show no gain from changing it."""
+    assert spindoe_calibrated[1].sigma_spin0_radps > tt3d_calibrated[1].sigma_spin0_radps
 
 
 def test_tt3d_predictions_get_better_as_the_ball_comes_closer(tt3d):
