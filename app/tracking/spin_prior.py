@@ -25,7 +25,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from app.physics.model import PhysicsParams
-from app.tracking.evaluation import evaluate
+from app.tracking.evaluation import evaluate_flight
 from app.tracking.filter import TrackerConfig
 from app.tracking.recorded import Recorded
 
@@ -71,23 +71,27 @@ def choose_spin_prior(
         s: _errors(flights, physics, replace(cfg, sigma_spin0_radps=s), plane_y, horizon_s, bounces_allowed)
         for s in spreads
     }
-    base = errors[cfg.sigma_spin0_radps]
-    if len(base) < MIN_SCORED:
+    scored = sorted(errors[cfg.sigma_spin0_radps])
+    if len(scored) < MIN_SCORED:
         return None
-    names = sorted(base)
-    table = np.array([[errors[s].get(n, np.inf) for n in names] for s in spreads])  # (spreads, flights)
+    table = np.array([[errors[s].get(k, np.inf) for k in scored] for s in spreads])  # (spreads, flights)
     rng = np.random.default_rng(0)
-    picks = rng.integers(0, len(names), (BOOTSTRAP, len(names)))
+    picks = rng.integers(0, len(scored), (BOOTSTRAP, len(scored)))
     resampled = np.median(table[:, picks], axis=2)  # (spreads, BOOTSTRAP)
     k0 = spreads.index(cfg.sigma_spin0_radps)
     beats = {s: float(np.mean(resampled[k] < resampled[k0])) for k, s in enumerate(spreads)}
     medians = {s: float(m) if np.isfinite(m := np.median(table[k])) else None for k, s in enumerate(spreads)}
     better = [s for s in spreads if beats[s] >= CONFIDENCE and medians[s] is not None]
     best = min(better, key=lambda s: medians[s]) if better else cfg.sigma_spin0_radps
-    return SpinPriorChoice(best, medians, beats, len(names))
+    return SpinPriorChoice(best, medians, beats, len(scored))
 
 
-def _errors(flights, physics, cfg, plane_y, horizon_s, bounces_allowed) -> dict[str, float]:
-    """Flight name -> the tracker's position error [m] at the horizon (inf: no prediction)."""
-    errors, _ = evaluate(flights, physics, cfg, plane_y, (horizon_s,), bounces_allowed)
-    return {e.name: e.position_m for e in errors if e.predictor == "tracker"}
+def _errors(flights, physics, cfg, plane_y, horizon_s, bounces_allowed) -> dict[int, float]:
+    """Flight index -> the tracker's position error [m] at the horizon (inf: no prediction), of
+    the flights scored there (indices, not names: two folders may hold the same file name)."""
+    out = {}
+    for k, flight in enumerate(flights):
+        for e in evaluate_flight(flight, physics, cfg, plane_y, (horizon_s,), bounces_allowed).errors:
+            if e.predictor == "tracker":
+                out[k] = e.position_m
+    return out

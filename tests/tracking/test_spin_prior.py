@@ -51,3 +51,8 @@ def test_too_few_flights_choose_nothing_and_no_candidate_is_an_error(cfg, narrow
     assert choose_spin_prior(_flights(cfg, 20.0, 2), cfg.physics, narrow, -1.2) is None
     with pytest.raises(ValueError):
         choose_spin_prior(_flights(cfg, 20.0, 3), cfg.physics, narrow, -1.2, candidates=())
+
+
+def test_flights_of_the_same_file_name_in_two_folders_all_count(cfg, narrow):
+    same = [replace(f, name="001.csv") for f in _flights(cfg, 20.0, 4)]
+    assert choose_spin_prior(same, cfg.physics, narrow, -1.2, candidates=(500.0,)).flights == 4
