@@ -127,7 +127,7 @@ class RobotFsm:
         self.next_request = 1
         names = (
             "strikes", "let_go", "corrections", "refused", "other_ball", "retries", "too_late", "late_refinements",
-            "arm_lost", "logic_errors",
+            "refinements_not_feasible", "arm_lost", "logic_errors",
         )  # fmt: skip
         self.counters: dict[str, int] = dict.fromkeys(names, 0)
         self._out: list[Message] = []
@@ -194,6 +194,8 @@ class RobotFsm:
         except PlanningRefusal as refusal:
             if self.state == "tracking":
                 self._refused_stroke(now, reply, refusal)
+            else:
+                self.counters["refinements_not_feasible"] += 1  # the stroke in force, with its plan, stays
             return self._flush()
         ball.reply = reply
         self._command(strike, "strike", now, "plan", reply.p_hit)
