@@ -9,11 +9,12 @@ differ from those made without: with use_correction the planner solves dV_out = 
 as a damped fixed point, and the memory tells the strokes apart. A half-life (in returns)
 can also let older records fade when the world drifts.
 
-A return whose landing residual is more than outlier_gate_m from what a confident estimate
-expects there is a stroke that went wrong (the racket off its plan: a servo cycle missed at
-the hit), not the world: it is not learned from (counted), as a Kalman filter gates an
-innovation beyond its bound. From the outlier_run-th such return in a row on they are learned
-all the same: then the world has changed (a new rubber), and the gate must not lock the memory on the old one.
+A return whose landing residual is far from what a confident estimate expects there (more than
+outlier_sigmas of the recent innovations' spread, and at least outlier_gate_m) is a stroke that
+went wrong (the racket off its plan: a servo cycle missed at the hit), not the world: it is not
+learned from (counted), as a Kalman filter gates an innovation beyond its bound. From the
+outlier_run-th such return in a row on they are learned all the same: then the world has
+changed (a new rubber), and the gate must not lock the memory on the old one.
 
 Control laws (V_out: nominal outgoing velocity, dt_re: the return's flight time to the table):
     none:  no correction
@@ -26,6 +27,7 @@ Control laws (V_out: nominal outgoing velocity, dt_re: the return's flight time 
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -43,6 +45,9 @@ CORRECTION_FEATURES = ("dv_x", "dv_y", "dv_z")
 ALL_FEATURES = BASE_FEATURES + SPIN_FEATURES + CORRECTION_FEATURES
 REFINE_ITERATIONS = 6  # Gauss-Newton refinements of a large correction
 REFINE_TOL_M = 1e-4
+INNOVATION_WINDOW = 50  # the slip gate's spread is that of the last this many innovations
+MIN_INNOVATIONS = 10  # fewer: the gate is outlier_gate_m alone
+RAYLEIGH_MEDIAN = 1.1774  # median of |e| for a 2-D normal e with unit sigma per axis
 
 
 @dataclass(frozen=True)
@@ -68,6 +73,7 @@ class LearningConfig:
     half_life_returns: float = param(ge=0.0)  # older records weigh less (0: never forget)
     max_residual_m: float = param(gt=0.0, le=2.0)  # a record whose landing residual is larger is not learned from
     outlier_gate_m: float = param(ge=0.0, le=1.0)  # a residual this far from a confident estimate is a slip (0: off)
+    outlier_sigmas: float = param(gt=0.0, le=20.0)  # ... and this many sigmas of the recent innovations
     outlier_run: int = param(ge=1, le=100)  # this many slips in a row are learned: the world changed
     feature_weights: tuple[float, ...] = param(length=13, ge=0.0)  # one per ALL_FEATURES
     feature_floor: tuple[float, ...] = param(length=13, gt=0.0)  # smallest scale of each feature
@@ -117,6 +123,7 @@ class Learner:
         self._floor = np.array(cfg.feature_floor)[pick]
         self.outliers = 0  # records not learned from: residuals far off a confident estimate
         self._slips_in_row = 0
+        self._innovations: deque[float] = deque(maxlen=INNOVATION_WINDOW)  # |residual - estimate| [m]
         self.rebuild()
 
     def rebuild(self) -> None:
@@ -148,11 +155,19 @@ class Learner:
         return self.estimator.estimate(q)
 
     def _slip(self, q: np.ndarray, residual_xy: np.ndarray) -> bool:
-        gate = self.cfg.outlier_gate_m
-        if gate <= 0.0:
+        cfg = self.cfg
+        if cfg.outlier_gate_m <= 0.0:
             return False
         est = self.estimator.estimate(q)
-        if est.confidence < self.cfg.min_confidence or np.linalg.norm(residual_xy - est.dp) <= gate:
+        if est.confidence < cfg.min_confidence:
+            self._slips_in_row = 0
+            return False
+        innovation = float(np.linalg.norm(residual_xy - est.dp))
+        gate = cfg.outlier_gate_m
+        if len(self._innovations) >= MIN_INNOVATIONS:  # sigma per axis of a 2-D normal from |e|'s median
+            gate = max(gate, cfg.outlier_sigmas * float(np.median(self._innovations)) / RAYLEIGH_MEDIAN)
+        self._innovations.append(innovation)
+        if innovation <= gate:
             self._slips_in_row = 0
             return False
         self._slips_in_row += 1

@@ -120,3 +120,16 @@ def test_without_a_confident_estimate_every_usable_record_is_learned(cfg):
     for i in range(40):
         learner.add(replace(record(i), residual_xy=np.array([0.01, 0.25])))
     assert learner.add(replace(record(50), residual_xy=np.array([0.01, -0.05]))) and learner.outliers == 0
+
+
+def test_in_a_noisier_world_the_slip_gate_widens_with_the_innovations(cfg):
+    """Landings scattered by 8 cm per axis: a 30 cm innovation is that world's, not a slip
+    (about 4 sigma; the gate is 5); the same 30 cm in a world scattered by 1 cm is one."""
+    for sigma, slip in ((0.08, False), (0.01, True)):
+        learner = Learner(Memory(":memory:"), cfg.strategy.learning)
+        rng = np.random.default_rng(2)
+        for i in range(60):
+            learner.add(replace(record(i), residual_xy=np.array([0.01, 0.25]) + rng.normal(0.0, sigma, 2)))
+        outliers = learner.outliers
+        learner.add(replace(record(70), residual_xy=np.array([0.01, 0.25 - 0.30])))
+        assert (learner.outliers > outliers) == slip
