@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -83,7 +84,7 @@ class ReturnTargets:
 
     def __init__(self) -> None:
         self.plans: list[PlanReply] = []
-        self.carried: list[int] = []
+        self.carried: deque[int] = deque(maxlen=2 * self.KEEP)
 
     def plan(self, reply: PlanReply) -> None:
         if reply.ok:
@@ -91,7 +92,7 @@ class ReturnTargets:
 
     def command(self, cmd: ArmCommand) -> None:
         if cmd.plan_id and cmd.plan_id not in self.carried:
-            self.carried = [*self.carried[1 - 2 * self.KEEP :], cmd.plan_id]
+            self.carried.append(cmd.plan_id)
 
     def target(self, t_robot_hit: float) -> Vec3 | None:
         """The target of the return hit at t_robot_hit [s] (None: no plan)."""

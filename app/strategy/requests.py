@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import replace
 
 from app.bus.messages import PlanReply, PlanRequest
@@ -51,7 +52,7 @@ class ReturnLog:
         self.max_flight_s = max_flight_s  # a landing later than this after the hit is not that return's [s]
         self.keep = keep
         self.planned: list[tuple[int, BallState, Plan]] = []  # (request_id, P_rein, plan), newest last
-        self.executed: list[int] = []  # request ids a stroke carried, newest last
+        self.executed: deque[int] = deque(maxlen=2 * keep)  # request ids a stroke carried, newest last
 
     def add(self, request_id: int, p_rein: BallState, plan: Plan) -> None:
         self.planned = [*self.planned[1 - self.keep :], (request_id, p_rein, plan)]
@@ -59,7 +60,7 @@ class ReturnLog:
     def carried(self, plan_id: int) -> None:
         """A stroke carrying plan plan_id was commanded."""
         if plan_id and plan_id not in self.executed:
-            self.executed = [*self.executed[1 - 2 * self.keep :], plan_id]
+            self.executed.append(plan_id)
 
     def match(self, t_landing: float) -> tuple[BallState, Plan] | None:
         """The newest carried plan for a hit before t_landing [s] (the refined one of a ball planned

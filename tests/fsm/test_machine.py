@@ -178,6 +178,7 @@ def test_a_stroke_names_the_plan_it_carries_and_keeps_it_when_a_refined_stroke_i
 def test_the_fsm_leaves_changes_within_the_servos_reach_to_it(cfg, arm, dz, servo_on, new_stroke):
     """With the servo correcting the stroke in force itself, a new stroke for a hit point moved
     within its max_move_m would only take over from the corrected setpoints late in the flight."""
+    assert cfg.servo_correction.max_move_m < 0.07  # the 7 cm change is beyond the servo's reach
     servo = replace(cfg.servo_correction, enabled=servo_on)
     fsm = FedFsm(cfg.fsm, arm, "cooperative", cfg.physics.ball.radius_m, servo)
     t_hit = T0 + 0.6
@@ -185,7 +186,6 @@ def test_the_fsm_leaves_changes_within_the_servos_reach_to_it(cfg, arm, dz, serv
     now = t_hit - 0.3
     out = fsm.on_prediction(prediction(now, t_hit, p_hit=(P_HIT[0], P_HIT[1], P_HIT[2] + dz)), now)
     assert bool([m for m in out if isinstance(m, ArmCommand)]) == new_stroke
-    assert cfg.servo_correction.max_move_m < 0.07
 
 
 def test_a_lost_ball_and_an_unanswered_plan_time_out(cfg, fsm):
