@@ -1,15 +1,16 @@
 """`ttbot service arm`: the servo link at the SYNC rate, following the fsm's trajectories.
 
-Each cycle it samples the trajectory in force one period after the slot of the loop timer's
-grid the cycle stands for (whole periods apart however late the host runs it, app/arm/cycle.py),
+Each cycle it samples the trajectory in force one period after the slot of the loop timer's grid
+the cycle stands for (whole periods apart however late the host runs it, app/arm/cycle.py),
 sends it through the safety limiter to the drives followed by the SYNC that applies it (the
 cycle owns the SYNC, so each drive takes exactly one setpoint per SYNC however the host's timer
-jitters), watches them, and publishes arm.state with the measured joints. A new arm.command takes over at its first knot
-time (it starts on the old one's path; what the servo had corrected fades out). Commands whose
-knots are already over are stale, commands outside the arm's limits are refused (both counted:
-app/arm/command_check.py). With `servo_correction.enabled` each newer ball.prediction moves the
-strike in force from the next cycle on (app/arm/servo_correction.py), counted by outcome;
-arm.state carries the capture time of the latest correction and when it reached the setpoint.
+jitters), watches them, and publishes arm.state with the measured joints. A new arm.command
+takes over at its first knot time (it starts on the old one's path; what the servo had corrected
+fades out). Commands whose knots are already over are stale, commands outside the arm's limits
+are refused (both counted: app/arm/command_check.py). With `servo_correction.enabled` each newer
+ball.prediction moves the strike in force from the next cycle on (app/arm/servo_correction.py),
+counted by outcome; arm.state carries the capture time of the latest correction and when it
+reached the setpoint.
 
 Safety (app/arm/fault.py): the fsm renews a lease (arm.lease) while it is in command; a stroke
 in motion whose lease runs out is stopped. Any fault, the arm's own logic failing included,

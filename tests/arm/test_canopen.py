@@ -95,13 +95,15 @@ def test_a_strike_is_tracked_by_the_drives_within_1_cm_of_its_path(slowed_link, 
     strike = plan_strike(arm, 0.0, q0, np.zeros(7), 0.4, centre, normal, 1.5 * normal)
     commanded = np.array([arm.racket(strike.at(t))[0] for t in np.linspace(0.0, strike.t_end, 2000)])
     measured = []
-    t0 = link.clock.at(time.time())
-    for _ in range(int((strike.t_end + 0.1) / link.period)):  # one setpoint per servo cycle, at its time
-        now = link.clock.at(time.time())
-        link.cycle(strike.at(min(now - t0, strike.t_end)), now)
+    clock, start = link.clock, time.time()
+    t0, wall_period = clock.at(start), clock.wall_period(link.period)
+    for k in range(int((strike.t_end + 0.1) / link.period)):  # one setpoint per servo cycle, at its slot
+        slot = start + k * wall_period  # a timer's grid, sampled at the slot as the servo does
+        time.sleep(max(0.0, slot - time.time()))
+        now = clock.at(time.time())
+        link.cycle(strike.at(min(clock.at(slot) - t0, strike.t_end)), now)
         assert link.check(now) == ""
         measured.append(link.positions())
-        time.sleep(link.clock.wall_period(link.period))
     actual = np.array([arm.racket(q)[0] for q in measured])
     off_path = [float(np.min(np.linalg.norm(commanded - p, axis=1))) for p in actual]
     assert max(off_path) < 0.01
