@@ -204,12 +204,15 @@ def plan_strike(
     velocity: np.ndarray,
     q_seed: np.ndarray | None = None,
     limit_share: float = 1.0,
+    ddq0: np.ndarray | None = None,
 ) -> Strike:
-    """A stroke from (q0, dq0) at t0 reaching the racket command at t_hit, then the recovery.
+    """A stroke from (q0, dq0, ddq0) at t0 reaching the racket command at t_hit, then the recovery.
 
     The hit pose's IK starts at the waiting posture (the same branch whatever the arm is doing),
     or at q_seed: a nearby hit pose of the same stroke (a correction), for a few iterations only.
-    The stroke keeps within limit_share of the joints' speed and acceleration limits."""
+    The stroke keeps within limit_share of the joints' speed and acceleration limits. ddq0 (default
+    zero: from rest) is the commanded path's acceleration for a change of a stroke in progress:
+    the new path continues it without a step (an unchanged command gives the same path back)."""
     if t_hit - t0 <= 0.05:
         raise PlanningRefusal("too_little_time", f"{(t_hit - t0) * 1000:.0f} ms to the hit")
     ik = arm.solve(centre, normal, q0=q_seed)
@@ -221,7 +224,7 @@ def plan_strike(
     if np.any(np.abs(dq_hit) > arm.dq_max):
         raise PlanningRefusal("velocity_limit", "the racket speed at the hit exceeds the joints' speed")
     zero = np.zeros(7)
-    stroke = Quintic.between(t0, t_hit, q0, dq0, zero, ik.q, dq_hit, zero)
+    stroke = Quintic.between(t0, t_hit, q0, dq0, zero if ddq0 is None else ddq0, ik.q, dq_hit, zero)
     _check(arm, stroke, "stroke", limit_share)
     brake = _follow_through(arm, t_hit, ik.q, dq_hit)
     q_rest = brake.at(brake.t1)

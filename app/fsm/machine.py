@@ -196,6 +196,10 @@ class RobotFsm:
                 self._refused_stroke(now, reply, refusal)
             else:
                 self.counters["refinements_not_feasible"] += 1  # the stroke in force, with its plan, stays
+                why = f"refined stroke not feasible: {refusal.reason}: {refusal.detail}: the stroke in force stays"
+                self._out.append(
+                    FsmState(t=now, state=self.state, previous=self.state, reason=why, t_capture=self._capture)
+                )
             return self._flush()
         ball.reply = reply
         self._command(strike, "strike", now, "plan", reply.p_hit)
@@ -285,13 +289,14 @@ class RobotFsm:
             PlanRequest(request_id=ball.request_id, prediction=ball.prediction, mode=self.mode, t_capture=self._capture)
         )
 
-    def _start_state(self, now: float) -> tuple[float, np.ndarray, np.ndarray]:
-        """Where a new trajectory starts: command_lead_s ahead, on the commanded path."""
+    def _start_state(self, now: float) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        """Where a new trajectory starts: command_lead_s ahead, on the commanded path (position,
+        velocity and acceleration: the new path joins it without a step)."""
         t0 = now + self.cfg.command_lead_s
         if self.trajectory is not None:
-            return t0, self.trajectory.at(t0), self.trajectory.at(t0, 1)
+            return t0, self.trajectory.at(t0), self.trajectory.at(t0, 1), self.trajectory.at(t0, 2)
         q = np.asarray(self.arm_state.q) if self.arm_state is not None else self.arm.q_wait
-        return t0, q, np.zeros(7)
+        return t0, q, np.zeros(7), np.zeros(7)
 
     def _plan_strike(
         self, now: float, t_hit: float, p_hit: np.ndarray, reply: PlanReply, q_seed: np.ndarray | None = None
@@ -301,7 +306,7 @@ class RobotFsm:
         at the limit the safety layer clamps and the arm falls behind) or, failing that, at the
         limits; a change of a stroke in progress within change_limit_share (the servo must follow
         it at once, and the stroke in force stays if the change does not fit)."""
-        t0, q0, dq0 = self._start_state(now)
+        t0, q0, dq0, ddq0 = self._start_state(now)
         normal = np.array(reply.racket_normal)
         centre = face_centre(p_hit, normal, self.ball_radius_m)
         v = np.array(reply.racket_velocity)
@@ -309,11 +314,11 @@ class RobotFsm:
         shares = (c.change_limit_share,) if self.state == "striking" else (c.stroke_limit_share, 1.0)
         for share in shares[:-1]:
             try:
-                return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, v, q_seed, share)
+                return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, v, q_seed, share, ddq0)
             except PlanningRefusal as refusal:
                 if refusal.reason not in ("velocity_limit", "acceleration_limit"):
                     raise
-        return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, v, q_seed, shares[-1])  # at the limits
+        return plan_strike(self.arm, t0, q0, dq0, t_hit, centre, normal, v, q_seed, shares[-1], ddq0)  # at the limits
 
     def _correct(self, pred: BallPrediction, now: float) -> None:
         """Move the stroke's hit to the newest prediction, keeping the planned racket command."""
@@ -335,7 +340,7 @@ class RobotFsm:
         self._command(strike, "strike", now, "correction", pred.p_hit)
 
     def _recover(self, now: float) -> None:
-        t0, q0, dq0 = self._start_state(now)
+        t0, q0, dq0, _ = self._start_state(now)  # back to rest: the recovery starts without acceleration
         try:
             strike = plan_recovery(self.arm, t0, q0, dq0)
         except PlanningRefusal:

@@ -49,6 +49,19 @@ def test_replanning_from_the_current_state_mid_stroke_still_arrives(arm):
     assert np.linalg.norm(arm.racket(again.at(0.4))[0] - moved) < 0.005
 
 
+def test_a_change_mid_stroke_continues_the_paths_acceleration_so_an_unchanged_command_is_the_same_path(arm):
+    first = plan_strike(arm, 0.0, arm.q_wait, np.zeros(7), 0.4, CENTRE, NORMAL, 1.5 * NORMAL)
+    state = first.at(0.25), first.at(0.25, 1), first.at(0.25, 2)
+    assert np.max(np.abs(state[2])) > 1.0  # mid-stroke the joints accelerate [rad/s^2]
+    same = plan_strike(arm, 0.25, state[0], state[1], 0.4, CENTRE, NORMAL, 1.5 * NORMAL, ddq0=state[2])
+    t = np.linspace(0.25, 0.4, 16)
+    assert same.at(0.25, 2) == pytest.approx(state[2])
+    assert np.max(np.abs(same.segments[0].at(t) - first.segments[0].at(t))) < 1e-6
+    from_rest = plan_strike(arm, 0.25, state[0], state[1], 0.4, CENTRE, NORMAL, 1.5 * NORMAL)  # the old start
+    step = from_rest.segments[0].at(t, 2) - first.segments[0].at(t, 2)
+    assert np.max(np.abs(step)) > 1.0  # a step in acceleration, a different path
+
+
 @pytest.mark.parametrize(
     ("t_hit", "centre", "speed", "reason"),
     [

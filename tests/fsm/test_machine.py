@@ -165,7 +165,9 @@ def test_a_stroke_names_the_plan_it_carries_and_keeps_it_when_a_refined_stroke_i
     now = t_hit - cfg.fsm.replan_lead_s + 0.001
     (refine,) = [m for m in fsm.on_prediction(prediction(now, t_hit), now) if isinstance(m, PlanRequest)]
     unreachable = replace(reply_for(cfg, refine), p_hit=(1.5, -1.2, 0.34))
-    assert [m for m in fsm.on_plan(unreachable, now + 0.01) if isinstance(m, ArmCommand)] == []
+    (said,) = fsm.on_plan(unreachable, now + 0.01)  # no new stroke: the reason, recorded
+    assert isinstance(said, FsmState) and said.state == said.previous == "striking"
+    assert said.reason.startswith("refined stroke not feasible: ") and said.reason.endswith("the stroke in force stays")
     assert fsm.counters["refinements_not_feasible"] == 1
     moved = (P_HIT[0], P_HIT[1], P_HIT[2] + 0.08)  # beyond any servo correction's reach: a new stroke
     (corrected,) = [m for m in fsm.on_prediction(prediction(now + 0.02, t_hit, p_hit=moved), now + 0.02)]
