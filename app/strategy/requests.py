@@ -55,7 +55,11 @@ class ReturnLog:
         self.executed: deque[int] = deque(maxlen=2 * keep)  # request ids a stroke carried, newest last
 
     def add(self, request_id: int, p_rein: BallState, plan: Plan) -> None:
+        """A plan answered; no stroke can carry it yet (a restarted fsm numbers its requests from 1
+        again: an id a stroke carried before the restart is not this plan's)."""
         self.planned = [*self.planned[1 - self.keep :], (request_id, p_rein, plan)]
+        if request_id in self.executed:
+            self.executed.remove(request_id)
 
     def carried(self, plan_id: int) -> None:
         """A stroke carrying plan plan_id was commanded."""

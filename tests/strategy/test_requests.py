@@ -69,3 +69,18 @@ def test_a_landing_of_a_plan_no_stroke_carried_is_not_matched():
     log.add(3, BallState(1.3, np.zeros(3), np.zeros(3), np.zeros(3)), "plan a")
     log.carried(0)  # a recovery carries no plan
     assert log.match(2.0) is None
+
+
+def test_a_restarted_fsm_reusing_a_request_id_does_not_inherit_the_old_strokes_carry():
+    """The fsm numbers its requests from 1 after a restart: plan 1 of the new fsm, whose refined
+    stroke was not feasible, must not count as carried because a stroke before the restart carried
+    an id 2."""
+    log = ReturnLog(max_flight_s=2.0)
+    log.add(2, BallState(1.3, np.zeros(3), np.zeros(3), np.zeros(3)), "old plan")
+    log.carried(2)
+    assert log.match(2.0)[1] == "old plan"
+    first, refined = (BallState(t, np.zeros(3), np.zeros(3), np.zeros(3)) for t in (5.30, 5.31))
+    log.add(1, first, "plan a")  # the restarted fsm's first request
+    log.carried(1)
+    log.add(2, refined, "plan b")  # its refinement, whose stroke was not feasible: never carried
+    assert log.match(6.0) == (first, "plan a")
