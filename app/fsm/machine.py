@@ -9,10 +9,7 @@ guards are the methods that decide which trigger to fire, each with the reason i
 - tracking: the ball is followed; at plan_lead_s before the hit the strategy engine is asked
   for a return (P_rein = the prediction); a refusal, a late or lost ball lets it go.
 - striking: the stroke is commanded; each new prediction moves its hit point and time (from
-  the commanded state, until freeze_s before the hit), one refined plan, asked for replan_lead_s
-  plus the time the ball's first plan took to come before the hit, so that its stroke starts
-  about replan_lead_s before it (on a loaded host a refinement asked for at replan_lead_s came
-  inside the freeze, and the first plan's racket, planned 450 ms ahead, played the ball).
+  the commanded state, until freeze_s before the hit), one refined plan at replan_lead_s.
   Where the arm's servo corrects the stroke in force itself (`servo`: its reach, max_move_m
   and max_shift_s), a new stroke is sent only for a change beyond that reach: a new stroke
   takes over from the corrected setpoints with a fade to its hit, and each such take-over
@@ -64,7 +61,7 @@ class FsmConfig:
     """Timing of the state machine [s]."""
 
     plan_lead_s: float = param(gt=0.0, le=2.0)  # ask for the return this long before the hit
-    replan_lead_s: float = param(ge=0.0, le=1.0)  # one refined plan, its stroke this long before the hit (0: none)
+    replan_lead_s: float = param(ge=0.0, le=1.0)  # one refined plan this long before the hit (0: none)
     min_stroke_s: float = param(gt=0.05, le=1.0)  # a stroke from rest needs at least this long
     freeze_s: float = param(ge=0.0, le=0.5)  # no change of the stroke closer to the hit than this
     correction_min_m: float = param(ge=0.0, le=0.1)  # smaller hit-point changes are not sent [m]
@@ -93,7 +90,6 @@ class Ball:
     plans: int = 0  # plans requested so far
     refined: bool = False  # the one refined plan of the stroke was asked for
     retry_t: float = 0.0  # a stroke found infeasible: ask again from this time on [s]
-    answer_s: float = 0.0  # how long the last plan's answer took to come [s]
     reply: PlanReply | None = None
 
 
@@ -171,8 +167,7 @@ class RobotFsm:
             else:
                 self._request(now)
         elif self.state == "striking":
-            refine_lead = self.cfg.replan_lead_s + ball.answer_s if self.cfg.replan_lead_s > 0 else 0.0
-            if not ball.refined and not ball.request_id and 0 < lead <= refine_lead:
+            if not ball.refined and not ball.request_id and 0 < lead <= self.cfg.replan_lead_s:
                 ball.refined = True
                 self._request(now)
             elif lead > self.cfg.freeze_s:
@@ -185,7 +180,7 @@ class RobotFsm:
         ball = self.ball
         if ball is None or reply.request_id != ball.request_id:
             return self._flush()  # a late answer to a request we gave up on
-        ball.request_id, ball.answer_s = 0, now - ball.requested_t
+        ball.request_id = 0
         if not reply.ok:
             self.counters["refused"] += 1
             if self.state == "tracking":

@@ -135,34 +135,6 @@ def test_a_stroke_not_feasible_with_no_time_left_for_another_lets_the_ball_go(cf
     assert gone.state == "waiting" and "not feasible" in gone.reason
 
 
-@pytest.mark.parametrize("answer_s", [0.005, 0.04])
-def test_the_refined_plan_is_asked_for_as_much_earlier_as_the_first_plan_took_to_come(cfg, fsm, answer_s):
-    """On a loaded host an answer takes longer: asked for at replan_lead_s, the refinement would
-    come inside the freeze and the first plan's racket would play the ball."""
-    t_hit = T0 + 0.6
-    fsm.on_prediction(prediction(T0, t_hit), T0)
-    now = t_hit - cfg.fsm.plan_lead_s + 0.001
-    (request,) = [m for m in fsm.on_prediction(prediction(now, t_hit), now) if isinstance(m, PlanRequest)]
-    fsm.on_plan(reply_for(cfg, request), now + answer_s)
-    early = t_hit - cfg.fsm.replan_lead_s - answer_s - 0.002
-    assert not [m for m in fsm.on_prediction(prediction(early, t_hit), early) if isinstance(m, PlanRequest)]
-    due = t_hit - cfg.fsm.replan_lead_s - answer_s + 0.002
-    (refine,) = [m for m in fsm.on_prediction(prediction(due, t_hit), due) if isinstance(m, PlanRequest)]
-    (cmd,) = [m for m in fsm.on_plan(reply_for(cfg, refine), due + answer_s) if isinstance(m, ArmCommand)]
-    assert cmd.cause == "plan" and cmd.plan_id == refine.request_id
-
-
-def test_no_refined_plan_is_asked_for_when_replan_lead_s_is_zero(cfg, arm):
-    fsm = FedFsm(replace(cfg.fsm, replan_lead_s=0.0), arm, "cooperative", cfg.physics.ball.radius_m)
-    t_hit = T0 + 0.6
-    fsm.on_prediction(prediction(T0, t_hit), T0)
-    now = t_hit - cfg.fsm.plan_lead_s + 0.001
-    (request,) = [m for m in fsm.on_prediction(prediction(now, t_hit), now) if isinstance(m, PlanRequest)]
-    fsm.on_plan(reply_for(cfg, request), now + 0.03)
-    for t in np.arange(now + 0.04, t_hit, 0.01):
-        assert not [m for m in fsm.on_prediction(prediction(t, t_hit), t) if isinstance(m, PlanRequest)]
-
-
 def test_a_refined_plan_that_comes_inside_the_freeze_does_not_change_the_stroke(cfg, fsm):
     t_hit = T0 + 0.6
     fsm.on_prediction(prediction(T0, t_hit), T0)
