@@ -22,9 +22,12 @@ SERVICES: dict[str, tuple[str, str]] = {
     "recorder": ("services.recorder", "RecorderNode"),
     "drives": ("services.drives", "DrivesNode"),
 }
-# scheduling priority (nice) of each process: the servo, the stub and the perception chain first;
-# the recorder yields the CPU to them
-NICE = {"sim": 0, "drives": 0, "arm": 0, "capture": 0, "tracker": 0, "fsm": 0, "strategy": 0, "recorder": 10}
+# scheduling priority (nice) of each process. The plan path (fsm and strategy engine) first: on two
+# loaded cores a refined plan's answer waited for the CPU (p50 11 ms, at most 26 ms, for a 4.6 ms
+# plan) and 0-2 a 20-rally run came inside the stroke's freeze, played with the first plan's racket
+# (15-30 cm); at -5: p50 9 ms, at most 21 ms, none late (docs/realtime.md). Below 0 needs the
+# privilege (systemd's Nice=, root); without it they run at 0. The recorder yields the CPU to all.
+NICE = {"sim": 0, "drives": 0, "arm": 0, "capture": 0, "tracker": 0, "fsm": -5, "strategy": -5, "recorder": 10}
 # SCHED_FIFO priorities, as the systemd drop-ins give them: the servo loop only. Putting the whole
 # frame-to-setpoint path there (capture, tracker, fsm at 40) starved the strategy engine on two
 # cores: plans came late and 20 rallies returned 70.6 % instead of 97 %.

@@ -106,9 +106,14 @@ class Child:
 
 
 def _schedule(nice: int, priority: int) -> None:
-    """In the child before it runs: its nice level and real-time priority."""
+    """In the child before it runs: its nice level and real-time priority. A level below 0 needs
+    the privilege (systemd's Nice=, root); without it the service runs at the normal level and
+    its log says so."""
     if nice:
-        os.nice(nice)
+        try:
+            os.nice(nice)
+        except PermissionError:
+            print(f"nice {nice} not permitted here: the normal level", file=sys.stderr, flush=True)
     if priority:
         with contextlib.suppress(OSError):  # not permitted: the parent sees the normal policy and says so
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))

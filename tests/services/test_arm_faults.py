@@ -143,7 +143,8 @@ def test_a_late_lease_within_the_timeout_does_not_stop_the_stroke(node):
     now = time.time()
     node.on_message(strike(node, now), now)
     run(node, 5)
-    run(node, 15, lease=False)  # 60 ms without a lease, timeout 100 ms
+    gap = time.time()  # 60 ms without a lease, timeout 100 ms: by the clock (15 cycles of a loaded
+    run(node, 100, lease=False, until=lambda: time.time() - gap >= 0.06)  # host took 130 ms)
     run(node, 20)
     assert not node.link.fault and node.current is not None
 

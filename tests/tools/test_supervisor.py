@@ -59,6 +59,15 @@ def test_children_get_their_nice_level_and_real_time_priority_where_permitted():
         assert sup.stop()["child"] is not None
 
 
+def test_a_nice_level_below_zero_that_is_not_permitted_leaves_the_normal_level_and_says_so(monkeypatch, capsys):
+    def refuse(increment: int) -> int:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(supervisor_module.os, "nice", refuse)
+    supervisor_module._schedule(-5, 0)  # in the child, before the service runs: no exception
+    assert capsys.readouterr().err == "nice -5 not permitted here: the normal level\n"
+
+
 def test_the_servo_is_real_time_unless_simulated_drives_share_its_process():
     """Simulated drives inside the arm's process ("virtual" bus): at its SCHED_FIFO priority their
     heartbeat thread was held past the heartbeat timeout, so such a session asks for none. Real
