@@ -35,3 +35,13 @@ def test_the_target_pulls_in_every_robot_service():
 
     wants = next(line for line in (UNITS / "ttbot.target").read_text().splitlines() if line.startswith("Wants="))
     assert sorted(w.removeprefix("ttbot@").removesuffix(".service") for w in wants[6:].split()) == sorted(ROBOT)
+
+
+def test_each_services_nice_level_is_the_one_its_unit_gives_it():
+    """`ttbot up` and the units schedule the processes alike (services/registry.py NICE)."""
+    from services.registry import NICE
+
+    for name, nice in NICE.items():
+        drop_ins = sorted((UNITS / f"ttbot@{name}.service.d").glob("*.conf"))
+        levels = [line for f in drop_ins for line in f.read_text().splitlines() if line.startswith("Nice=")]
+        assert levels == ([f"Nice={nice}"] if nice else []), name
