@@ -26,7 +26,7 @@ from app.config import Config, load_config
 from app.errors import TtbotError
 from app.record import figures
 from app.record.session import RecordingError, SessionReader, session_files
-from app.record.summary import SessionSummary, summarise
+from app.record.summary import HIT_NEAR_S, SILENT_S, SessionSummary, summarise
 from services.registry import DEVICES, NICE, ROBOT, realtime
 from services.transport import Subscriber, endpoint, operator_security
 from tools.cli import overlays
@@ -269,6 +269,13 @@ def _print(r: dict) -> None:
         f"behind the clock: the capture skipped {100 * behind['camera_frames_skipped']:.1f} % of the camera "
         f"frames, {100 * behind['stale_arm_states']:.1f} % of the arm states had no new drive sample"
     )
+    silent = r["servo_silent"]
+    if silent["count"]:
+        print(
+            f"the servo was silent {silent['count']} times (no arm state for more than "
+            f"{1000 * SILENT_S:.0f} ms, the longest {silent['longest_ms']:.0f} ms: the host or the arm's process "
+            f"stood still), {silent['at_hits']} robot hits within {1000 * HIT_NEAR_S:.0f} ms of it"
+        )
     if max(behind.values()) > BEHIND_WARN:
         print(
             "this host fell behind the session's clock: the figures above are the host's more than the "

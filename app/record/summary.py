@@ -20,6 +20,9 @@ from app.bus.messages import (
     Vec3,
 )
 
+SILENT_S = 0.02  # a gap between two arm states sent longer than this (five servo periods): the servo silent [s]
+HIT_NEAR_S = 0.05  # a robot hit this close to a silence was played through it [s]
+
 
 @dataclass
 class SessionSummary:
@@ -44,6 +47,11 @@ class SessionSummary:
     # the last state's (the drives had not answered the last SYNC within the servo cycle)
     frames_skipped: float = 0.0
     stale_arm_states: float = 0.0
+    # the servo silent: gaps of more than SILENT_S between two arm states sent (the servo sends one
+    # every 4 ms: a gap is the host or the arm's process standing still), and the robot hits within
+    # HIT_NEAR_S of one (the stroke's end played without SYNC)
+    silences_s: list[float] = field(default_factory=list)
+    silences_at_hits: int = 0
 
     def as_dict(self) -> dict:
         err = np.array(self.landing_errors_m)
@@ -64,6 +72,11 @@ class SessionSummary:
             "servo_correction_stages_ms": {k: _percentiles(np.array(v) * 1000.0) for k, v in self.stages_s.items()},
             "misses": dict(self.misses),
             "behind_clock": {"camera_frames_skipped": self.frames_skipped, "stale_arm_states": self.stale_arm_states},
+            "servo_silent": {
+                "count": len(self.silences_s),
+                "longest_ms": 1000.0 * max(self.silences_s, default=0.0),
+                "at_hits": self.silences_at_hits,
+            },
         }
 
 
@@ -112,7 +125,9 @@ def summarise(messages: Iterable[Message]) -> SessionSummary:
     last_robot_hit = -1.0
     capture_beat: Heartbeat | None = None
     arm_states = stale = 0
-    last_sample = -1.0
+    last_sample = last_arm_sent = -1.0
+    silences: list[tuple[float, float]] = []  # (from, to) [s] of each gap between arm states sent
+    hits: list[float] = []
     for msg in messages:
         if isinstance(msg, PlanReply):
             targets.plan(msg)
@@ -127,6 +142,9 @@ def summarise(messages: Iterable[Message]) -> SessionSummary:
             arm_states += 1
             stale += msg.t == last_sample
             last_sample = msg.t
+            if last_arm_sent > 0.0 and msg.t_sent - last_arm_sent > SILENT_S:
+                silences.append((last_arm_sent, msg.t_sent))
+            last_arm_sent = max(last_arm_sent, msg.t_sent)
             if msg.command_seq and msg.command_t_capture > 0:
                 latencies.setdefault(msg.command_seq, msg.command_applied_t - msg.command_t_capture)
             if msg.correction_t_capture > 0:
@@ -137,6 +155,7 @@ def summarise(messages: Iterable[Message]) -> SessionSummary:
                 out.incoming += 1
             elif kind == "robot_hit":
                 last_robot_hit = msg.t
+                hits.append(msg.t)
             elif kind == "landed" and msg.on_opponent_half:
                 out.returned += 1
                 target = targets.target(last_robot_hit)
@@ -154,6 +173,8 @@ def summarise(messages: Iterable[Message]) -> SessionSummary:
     if capture_beat is not None and capture_beat.counters.get("received"):
         out.frames_skipped = capture_beat.counters.get("superseded", 0) / capture_beat.counters["received"]
     out.stale_arm_states = stale / arm_states if arm_states else 0.0
+    out.silences_s = [b - a for a, b in silences]
+    out.silences_at_hits = sum(any(a - HIT_NEAR_S <= h <= b + HIT_NEAR_S for a, b in silences) for h in hits)
     out.latencies_s = [*latencies.values(), *corrections.values()]
     out.stages_s = _stages(corrections, sent)
     out.latency_causes = [causes.get(seq, "") or "unrecorded" for seq in latencies] + ["servo_correction"] * len(

@@ -78,6 +78,19 @@ def test_a_host_behind_the_clock_shows_in_skipped_frames_and_stale_arm_states():
     assert summarise([]).as_dict()["behind_clock"] == {"camera_frames_skipped": 0.0, "stale_arm_states": 0.0}
 
 
+def test_the_servo_silent_for_more_than_five_periods_is_counted_with_the_hits_it_spans():
+    def state(t_sent: float) -> ArmState:
+        return ArmState(t=t_sent, q=(0.0,) * 7, dq=(0.0,) * 7, drive_states=("x",) * 7, t_sent=t_sent)
+
+    sent = [0.004 * k for k in range(1, 50)] + [0.25, 0.254, 0.258, 0.4, 0.404]  # 54 ms and 142 ms gaps
+    messages = [state(t) for t in sent[:51]] + [event(0.23, "robot_hit")] + [state(t) for t in sent[51:]]
+    messages.append(event(0.47, "robot_hit"))  # 66 ms after the second silence ended: not played through it
+    silent = summarise(messages).as_dict()["servo_silent"]
+    assert silent["count"] == 2 and silent["longest_ms"] == pytest.approx(142.0) and silent["at_hits"] == 1
+    quiet = summarise([state(t) for t in sent[:49]]).as_dict()["servo_silent"]
+    assert quiet == {"count": 0, "longest_ms": 0.0, "at_hits": 0}
+
+
 def test_the_landing_error_is_to_the_target_of_the_plan_the_stroke_carried():
     """The refined plan (2) was not played: its stroke was not feasible, the first plan's stroke
     hit the ball; its landing is measured against plan 1's target."""
