@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -19,6 +18,7 @@ from app.bus.messages import (
     SimEvent,
     Vec3,
 )
+from app.strategy.carried import CarriedPlans
 
 SILENT_S = 0.02  # a gap between two arm states sent longer than this (five servo periods): the servo silent [s]
 HIT_NEAR_S = 0.05  # a robot hit this close to a silence was played through it [s]
@@ -97,15 +97,15 @@ class ReturnTargets:
 
     def __init__(self) -> None:
         self.plans: list[PlanReply] = []
-        self.carried: deque[int] = deque(maxlen=2 * self.KEEP)
+        self.carried = CarriedPlans(2 * self.KEEP)
 
     def plan(self, reply: PlanReply) -> None:
         if reply.ok:
             self.plans = [*self.plans[1 - self.KEEP :], reply]
+            self.carried.planned(reply.request_id)
 
     def command(self, cmd: ArmCommand) -> None:
-        if cmd.plan_id and cmd.plan_id not in self.carried:
-            self.carried.append(cmd.plan_id)
+        self.carried.carried(cmd.plan_id)
 
     def target(self, t_robot_hit: float) -> Vec3 | None:
         """The target of the return hit at t_robot_hit [s] (None: no plan)."""

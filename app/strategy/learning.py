@@ -171,7 +171,7 @@ class Learner:
             self._slips_in_row = 0
             return False
         self._slips_in_row += 1
-        return self._slips_in_row < self.cfg.outlier_run
+        return self._slips_in_row < cfg.outlier_run
 
 
 def law_matrix(law: Law, dt_re: float, jacobian: np.ndarray, cfg: LearningConfig) -> np.ndarray:

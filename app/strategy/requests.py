@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import replace
 
 from app.bus.messages import PlanReply, PlanRequest
 from app.config.sections import ModeConfig
 from app.physics.model import BallState
+from app.strategy.carried import CarriedPlans
 from app.strategy.planner import Plan, Planner, Refusal, as_planned
 
 
@@ -52,19 +52,15 @@ class ReturnLog:
         self.max_flight_s = max_flight_s  # a landing later than this after the hit is not that return's [s]
         self.keep = keep
         self.planned: list[tuple[int, BallState, Plan]] = []  # (request_id, P_rein, plan), newest last
-        self.executed: deque[int] = deque(maxlen=2 * keep)  # request ids a stroke carried, newest last
+        self.executed = CarriedPlans(2 * keep)
 
     def add(self, request_id: int, p_rein: BallState, plan: Plan) -> None:
-        """A plan answered; no stroke can carry it yet (a restarted fsm numbers its requests from 1
-        again: an id a stroke carried before the restart is not this plan's)."""
         self.planned = [*self.planned[1 - self.keep :], (request_id, p_rein, plan)]
-        if request_id in self.executed:
-            self.executed.remove(request_id)
+        self.executed.planned(request_id)
 
     def carried(self, plan_id: int) -> None:
         """A stroke carrying plan plan_id was commanded."""
-        if plan_id and plan_id not in self.executed:
-            self.executed.append(plan_id)
+        self.executed.carried(plan_id)
 
     def match(self, t_landing: float) -> tuple[BallState, Plan] | None:
         """The newest carried plan for a hit before t_landing [s] (the refined one of a ball planned

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from app.bus.messages import ArmCommand, ArmState, BallObservation, BallPrediction, Heartbeat, PlanReply, SimEvent
@@ -106,3 +108,20 @@ def test_the_landing_error_is_to_the_target_of_the_plan_the_stroke_carried():
     assert summarise(messages).as_dict()["landing_error_mean"] == pytest.approx(0.1)
     older = [m for m in messages if m is not played]  # a recording without plan ids: the last plan
     assert summarise(older).as_dict()["landing_error_mean"] == pytest.approx(0.412, abs=1e-3)
+
+
+def test_a_plan_id_planned_anew_is_not_the_one_a_stroke_carried_before():
+    """A restarted fsm numbers its plans from 1 again: its refined plan 2, never played, is not the
+    plan 2 a stroke carried before the restart; the return is measured against plan 1."""
+    messages = [
+        PlanReply(request_id=2, ok=True, p_target=(0.0, 0.5, 0.0), t_hit=1.0),
+        replace(command(1, "plan"), plan_id=2),
+        event(1.0, "robot_hit"),
+        event(1.5, "landed", p=(0.0, 0.5, 0.0), on_opponent_half=True),
+        PlanReply(request_id=1, ok=True, p_target=(0.1, 0.8, 0.0), t_hit=5.0),
+        replace(command(2, "plan"), plan_id=1),
+        PlanReply(request_id=2, ok=True, p_target=(-0.3, 0.8, 0.0), t_hit=5.0),  # refused by the fsm
+        event(5.0, "robot_hit"),
+        event(5.5, "landed", p=(0.1, 0.9, 0.0), on_opponent_half=True),
+    ]
+    assert summarise(messages).landing_errors_m == pytest.approx([0.0, 0.1])
