@@ -213,7 +213,7 @@ class RobotFsm:
         self.arm_state, self.arm_seen = st, now
         if st.fault and self.state != "fault":
             self._capture = st.t_capture
-            self.ball = None
+            self._lose_arm()
             self._fire("arm_fault", now, f"arm fault: {st.fault}")
         elif not st.fault and self.state == "fault":
             self._recover(now)
@@ -233,7 +233,7 @@ class RobotFsm:
         silent = now - (self.arm_seen or self.started)
         if silent > c.arm_timeout_s and self.state != "fault":
             self.counters["arm_lost"] += 1
-            self.ball = None
+            self._lose_arm()
             self._fire("arm_fault", now, f"arm silent: no arm.state for {silent * 1000:.0f} ms")
         elif self.state == "tracking" and ball is not None:
             if ball.request_id and now - ball.requested_t > c.plan_timeout_s:
@@ -275,6 +275,13 @@ class RobotFsm:
             FsmState(t=now, state=self.state, previous=self.state, reason=why + ": retrying", t_capture=self._capture)
         )
 
+    def _lose_arm(self) -> None:
+        """The arm faulted or fell silent: the ball is let go, and the path last commanded is no
+        longer where the arm is (a quick stop ended it wherever it was): what follows the fault
+        starts from the joints the arm reports."""
+        self.ball = None
+        self.trajectory = None
+
     def _let_go(self, now: float, reason: str) -> None:
         self.counters["let_go"] += 1
         self.ball = None
@@ -291,7 +298,8 @@ class RobotFsm:
 
     def _start_state(self, now: float) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
         """Where a new trajectory starts: command_lead_s ahead, on the commanded path (position,
-        velocity and acceleration: the new path joins it without a step)."""
+        velocity and acceleration: the new path joins it without a step); with no path in force
+        (start-up, after a fault), at rest at the joints the arm reports."""
         t0 = now + self.cfg.command_lead_s
         if self.trajectory is not None:
             return t0, self.trajectory.at(t0), self.trajectory.at(t0, 1), self.trajectory.at(t0, 2)

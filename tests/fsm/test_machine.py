@@ -137,10 +137,7 @@ def test_a_stroke_not_feasible_with_no_time_left_for_another_lets_the_ball_go(cf
 
 def test_a_refined_plan_that_comes_inside_the_freeze_does_not_change_the_stroke(cfg, fsm):
     t_hit = T0 + 0.6
-    fsm.on_prediction(prediction(T0, t_hit), T0)
-    now = t_hit - cfg.fsm.plan_lead_s + 0.001
-    (request,) = [m for m in fsm.on_prediction(prediction(now, t_hit), now) if isinstance(m, PlanRequest)]
-    fsm.on_plan(reply_for(cfg, request), now + 0.01)
+    striking(cfg, fsm, t_hit)
     stroke = fsm.trajectory
     now = t_hit - cfg.fsm.replan_lead_s + 0.001
     (refine,) = [m for m in fsm.on_prediction(prediction(now, t_hit), now) if isinstance(m, PlanRequest)]
@@ -214,6 +211,25 @@ def test_an_arm_fault_stops_play_until_the_arm_is_healthy(cfg, fsm, arm):
     assert fsm.on_prediction(prediction(T0 + 0.02, T0 + 0.8, ball_id=2), T0 + 0.02) == []  # no play while faulted
     healthy = ArmState(t=T0 + 1, q=tuple(arm.q_wait), dq=(0.0,) * 7, drive_states=("OPERATION ENABLED",) * 7)
     assert "recovery" in states(fsm.on_arm_state(healthy, T0 + 1.0))
+
+
+def test_after_an_arm_fault_mid_stroke_the_recovery_starts_where_the_arm_stopped_not_on_the_old_path(cfg, fsm, arm):
+    t_hit = T0 + 0.6
+    striking(cfg, fsm, t_hit)
+    stroke = fsm.trajectory
+    t_fault = t_hit - 0.01
+    q_stop = stroke.at(t_fault)  # the quick stop held the arm here, at the stroke's fastest
+    faulted = ArmState(t=t_fault, q=tuple(q_stop), dq=(0.0,) * 7, drive_states=("FAULT",) * 7, fault="node 2: EMCY")
+    assert states(fsm.on_arm_state(faulted, t_fault)) == ["fault"]
+    t_ok = t_fault + 2.0  # the old stroke has long ended at the waiting posture
+    healthy = ArmState(t=t_ok, q=tuple(q_stop), dq=(0.0,) * 7, drive_states=("OPERATION ENABLED",) * 7)
+    out = fsm.on_arm_state(healthy, t_ok)
+    (cmd,) = [m for m in out if isinstance(m, ArmCommand)]
+    assert states(out) == ["recovery"] and cmd.kind == "recover"
+    assert np.max(np.abs(stroke.at(t_ok + cfg.fsm.command_lead_s) - q_stop)) > 0.1  # the old path is elsewhere
+    first = np.asarray(cmd.q[:7])
+    assert first == pytest.approx(q_stop, abs=1e-9)  # the recovery starts at the arm, at rest
+    assert np.asarray(cmd.q[-7:]) == pytest.approx(arm.q_wait, abs=1e-6)
 
 
 def test_a_second_ball_does_not_disturb_the_one_being_played(cfg, fsm):
