@@ -10,7 +10,7 @@ R_h: the two are iterated to a fixed point. Anything infeasible is a Refusal wit
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -20,7 +20,7 @@ from app.frames import Transform
 from app.physics.ballistics import ReturnSolution, solve_return
 from app.physics.model import BallState, PhysicsParams
 from app.physics.prediction import landing
-from app.physics.racket import RacketCommand, hit, solve_racket
+from app.physics.racket import RacketCommand, RacketFit, hit, solve_racket
 from app.schema import param
 from app.strategy.designation import (
     CompetitiveConfig,
@@ -46,6 +46,7 @@ CORRECTION_ROUNDS = 1
 DV_TOL_MPS = 1e-3
 CORRECTION_ITERATIONS = 12  # damped fixed point of dV_out and the estimate at q(dV_out)
 CORRECTION_DAMPING = 0.5
+EARLIER_BALLS = 4  # the balls whose last plan is kept for a refinement to start from
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,7 @@ class Plan:
     solution: ReturnSolution  # the nominal solution (flight time, clearance, Jacobian)
     estimate: Estimate  # the learned landing residual it corrects for
     q: np.ndarray  # the learning query
+    fit: RacketFit | None = None  # the racket solver's answer, for a refinement to start from
 
     @property
     def v_out(self) -> np.ndarray:
@@ -103,7 +105,8 @@ def nominal_landing(p_rein: BallState, racket: RacketCommand, physics: PhysicsPa
 
 
 class Planner:
-    """The strategy engine's planning core; pure apart from the learner's memory."""
+    """The strategy engine's planning core; pure apart from the learner's memory and the last
+    plan of each of the last few balls (a refinement of a ball's plan starts from it)."""
 
     def __init__(
         self,
@@ -119,6 +122,7 @@ class Planner:
         self.learner = learner
         self.rng = np.random.default_rng(strategy.seed)
         self.schedule = IndexSchedule(strategy.competitive)
+        self.earlier: dict[int, Plan] = {}  # ball id -> its last plan, for EARLIER_BALLS balls
 
     def target(self, mode: ModeConfig, cid: float | None, opponent_xy: np.ndarray | None) -> tuple[float, np.ndarray]:
         """The index and landing point (Y, Z) of the next return."""
@@ -136,10 +140,27 @@ class Planner:
         cid: float | None = None,
         law: str | None = None,
         opponent_xy: np.ndarray | None = None,
+        ball_id: int = 0,
     ) -> Plan | Refusal:
-        """A return of the perceived ball p_rein (spin = the tracker's estimate, or zeros)."""
+        """A return of the perceived ball p_rein (spin = the tracker's estimate, or zeros). A ball
+        planned before (ball_id > 0) is a refinement: its landing point stays, its learned correction
+        dV_out stays (the estimate of a query a few millimetres away: refinding it would cost
+        most of a plan, on the path that has least time), and only the nominal solution and
+        R_h are settled again for the newer p_rein, from the earlier plan's answers."""
+        plan = self._plan(p_rein, mode, cid, law, opponent_xy, self.earlier.get(ball_id) if ball_id else None)
+        if ball_id and isinstance(plan, Plan):
+            self.earlier.pop(ball_id, None)
+            self.earlier[ball_id] = plan
+            for old in list(self.earlier)[:-EARLIER_BALLS]:
+                del self.earlier[old]
+        return plan
+
+    def _plan(self, p_rein, mode, cid, law, opponent_xy, earlier: Plan | None) -> Plan | Refusal:
         try:
-            cid, target_yz = self.target(mode, cid, opponent_xy)
+            if earlier is not None:  # the ball's landing point was designated when it was first planned
+                cid, target_yz = earlier.cid, earlier.target_yz
+            else:
+                cid, target_yz = self.target(mode, cid, opponent_xy)
             target_xy = to_world(self.landing_frame, target_yz)[:2]
             law = law or self.cfg.learning.law
             free = (
@@ -147,6 +168,10 @@ class Planner:
                 if mode.return_free_dof == "flight_time"
                 else {"net_clearance_m": mode.net_clearance_m}
             )
+            if earlier is not None and earlier.fit is not None:
+                refined = self._refine(p_rein, earlier, free)
+                if refined is not None:
+                    return refined
             w_out, dv = np.zeros(3), np.zeros(3)
             sol, fit = None, None  # each round starts from the last one's answers
             estimate, q = (
@@ -162,9 +187,25 @@ class Planner:
                 if rounds == CORRECTION_ROUNDS or law == "none":
                     break
                 estimate, dv, q = self._compensate(law, p_rein, sol, w_out, target_xy, dv)
-            return Plan(cid, target_yz, target_xy, sol.v_out, dv, fit.command, sol, estimate, q)
+            return Plan(cid, target_yz, target_xy, sol.v_out, dv, fit.command, sol, estimate, q, fit)
         except PlanningRefusal as refusal:
             return Refusal(refusal.reason, refusal.detail)
+
+    def _refine(self, p_rein: BallState, earlier: Plan, free: dict) -> Plan | None:
+        """The ball's earlier plan for the newer p_rein, with its correction (None: it does not
+        settle from there, or is refused: a plan from scratch decides). On the requests of recorded
+        sessions it costs a quarter of the CPU of a plan from scratch and sends the ball within
+        0.3-0.7 cm (p50; p90 1.0-1.7) of where a fresh correction would (docs/realtime.md)."""
+        dv, fit = earlier.dv_out, earlier.fit
+        try:
+            settled = self._settle_spin(p_rein, earlier.target_xy, free, fit.w_out, dv, earlier.solution, fit)
+        except PlanningRefusal:
+            return None
+        if settled is None:
+            return None
+        sol, fit = settled
+        q = query(p_rein.p, p_rein.v, p_rein.w, earlier.target_xy, dv, self.cfg.learning)
+        return replace(earlier, v_nominal=sol.v_out, racket=fit.command, solution=sol, q=q, fit=fit)
 
     def record(self, p_rein: BallState, plan: Plan, observed_xy: np.ndarray) -> ReturnRecord | None:
         """The memory record of an executed plan whose landing was observed at observed_xy [m]:

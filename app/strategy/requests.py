@@ -23,7 +23,7 @@ def answer(
     p_rein = as_planned(BallState.of(pred.t_hit, pred.p_hit, pred.v_in, pred.w_in), use_spin)
     if req.mode in ("cooperative", "competitive"):
         mode = replace(mode, name=req.mode)
-    plan = planner.plan(p_rein, mode)
+    plan = planner.plan(p_rein, mode, ball_id=pred.ball_id)
     env = {"request_id": req.request_id, "t_capture": req.t_capture}
     if isinstance(plan, Refusal):
         return PlanReply(ok=False, reason=f"{plan.reason}: {plan.detail}", **env), p_rein, None

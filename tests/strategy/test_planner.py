@@ -58,3 +58,32 @@ def test_a_stroke_the_nominal_net_would_stop_still_has_a_residual_to_learn(cfg):
     record = planner.record(P_REIN, low_plan, np.array([0.0, 0.5]))
     assert record is not None
     assert record.residual_xy == pytest.approx(np.array([0.0, 0.5]) - through.state.p[:2])
+
+
+def test_a_refinement_of_a_ball_keeps_its_target_and_correction_and_lands_the_newer_p_rein_there(cfg):
+    from tests.strategy.test_learning import learned_world
+
+    planner = Planner(cfg.strategy, cfg.physics, cfg.frames.landing, learned_world(cfg))
+    first = planner.plan(P_REIN, cfg.mode, ball_id=7)
+    assert isinstance(first, Plan) and np.linalg.norm(first.dv_out) > 0.05  # a correction learned
+    newer = BallState.of(0.51, P_REIN.p + np.array([0.02, 0.0, -0.01]), P_REIN.v + np.array([0.05, 0.1, -0.05]))
+    refined = planner.plan(newer, cfg.mode, ball_id=7)
+    assert isinstance(refined, Plan)
+    assert refined.target_xy == pytest.approx(first.target_xy) and refined.dv_out == pytest.approx(first.dv_out)
+    nominal = planner._settle_spin(newer, first.target_xy, {"flight_time_s": cfg.mode.flight_time_s}, np.zeros(3),
+                                   first.dv_out, None, None)  # fmt: skip
+    assert refined.v_nominal == pytest.approx(nominal[0].v_out, abs=2e-3)  # the newer ball's own solution
+    assert np.linalg.norm(refined.v_nominal - first.v_nominal) > 0.02  # which is not the first one's
+    other = planner.plan(newer, cfg.mode, ball_id=8)  # another ball is planned from scratch
+    assert isinstance(other, Plan) and np.linalg.norm(other.dv_out - first.dv_out) > 1e-3
+
+
+def test_a_refinement_in_competitive_mode_keeps_the_landing_point_designated_for_the_ball():
+    cfg = load_config(["config/modes/competitive.toml"], ["strategy.competitive.index_policy=range"])
+    planner = Planner(cfg.strategy, cfg.physics, cfg.frames.landing)
+    first = planner.plan(P_REIN, cfg.mode, ball_id=3)
+    again = planner.plan(BallState.of(0.51, P_REIN.p + np.array([0.01, 0.0, 0.0]), P_REIN.v), cfg.mode, ball_id=3)
+    fresh = [planner.plan(P_REIN, cfg.mode, ball_id=10 + k) for k in range(4)]
+    assert isinstance(first, Plan) and isinstance(again, Plan)
+    assert again.target_xy == pytest.approx(first.target_xy)
+    assert len({tuple(np.round(p.target_xy, 6)) for p in fresh if isinstance(p, Plan)}) > 1  # each ball draws anew
