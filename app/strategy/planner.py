@@ -47,6 +47,9 @@ DV_TOL_MPS = 1e-3
 CORRECTION_ITERATIONS = 12  # damped fixed point of dV_out and the estimate at q(dV_out)
 CORRECTION_DAMPING = 0.5
 EARLIER_BALLS = 4  # the balls whose last plan is kept for a refinement to start from
+# a refinement's hit time is within tens of ms of the first plan's; an id met again further off is
+# another ball (a restarted tracker numbers its balls from 1 again) [s]
+REFINED_HIT_SHIFT_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -74,7 +77,7 @@ class Plan:
     solution: ReturnSolution  # the nominal solution (flight time, clearance, Jacobian)
     estimate: Estimate  # the learned landing residual it corrects for
     q: np.ndarray  # the learning query
-    fit: RacketFit | None = None  # the racket solver's answer, for a refinement to start from
+    fit: RacketFit  # the racket solver's answer, for a refinement to start from
 
     @property
     def v_out(self) -> np.ndarray:
@@ -122,7 +125,7 @@ class Planner:
         self.learner = learner
         self.rng = np.random.default_rng(strategy.seed)
         self.schedule = IndexSchedule(strategy.competitive)
-        self.earlier: dict[int, Plan] = {}  # ball id -> its last plan, for EARLIER_BALLS balls
+        self.earlier: dict[int, tuple[float, Plan]] = {}  # ball id -> hit time [s] and last plan, EARLIER_BALLS balls
 
     def target(self, mode: ModeConfig, cid: float | None, opponent_xy: np.ndarray | None) -> tuple[float, np.ndarray]:
         """The index and landing point (Y, Z) of the next return."""
@@ -147,10 +150,13 @@ class Planner:
         dV_out stays (the estimate of a query a few millimetres away: refinding it would cost
         most of a plan, on the path that has least time), and only the nominal solution and
         R_h are settled again for the newer p_rein, from the earlier plan's answers."""
-        plan = self._plan(p_rein, mode, cid, law, opponent_xy, self.earlier.get(ball_id) if ball_id else None)
+        t_hit, earlier = self.earlier.get(ball_id, (0.0, None))
+        if earlier is not None and abs(p_rein.t - t_hit) > REFINED_HIT_SHIFT_S:
+            earlier = None
+        plan = self._plan(p_rein, mode, cid, law, opponent_xy, earlier)
         if ball_id and isinstance(plan, Plan):
             self.earlier.pop(ball_id, None)
-            self.earlier[ball_id] = plan
+            self.earlier[ball_id] = (p_rein.t, plan)
             for old in list(self.earlier)[:-EARLIER_BALLS]:
                 del self.earlier[old]
         return plan
@@ -168,7 +174,7 @@ class Planner:
                 if mode.return_free_dof == "flight_time"
                 else {"net_clearance_m": mode.net_clearance_m}
             )
-            if earlier is not None and earlier.fit is not None:
+            if earlier is not None:
                 refined = self._refine(p_rein, earlier, free)
                 if refined is not None:
                     return refined

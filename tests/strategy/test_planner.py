@@ -76,6 +76,9 @@ def test_a_refinement_of_a_ball_keeps_its_target_and_correction_and_lands_the_ne
     assert np.linalg.norm(refined.v_nominal - first.v_nominal) > 0.02  # which is not the first one's
     other = planner.plan(newer, cfg.mode, ball_id=8)  # another ball is planned from scratch
     assert isinstance(other, Plan) and np.linalg.norm(other.dv_out - first.dv_out) > 1e-3
+    later = BallState(newer.t + 5.0, newer.p, newer.v, newer.w)  # id 7 again, from a restarted tracker
+    fresh = planner.plan(later, cfg.mode, ball_id=7)
+    assert isinstance(fresh, Plan) and fresh.dv_out == pytest.approx(other.dv_out)  # not the old ball's correction
 
 
 def test_a_refinement_in_competitive_mode_keeps_the_landing_point_designated_for_the_ball():
