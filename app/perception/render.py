@@ -9,6 +9,8 @@ The ball is drawn with analytic edge coverage so its centroid is sub-pixel exact
 
 from __future__ import annotations
 
+import math
+import random
 from dataclasses import dataclass
 
 import cv2
@@ -18,6 +20,7 @@ from app.perception.camera import Camera
 from app.schema import param
 
 BALL_BGR = np.array([30.0, 140.0, 250.0])  # an orange ball
+NOISE_TABLE_PX = 256  # side of the live path's table of noise draws [px]
 
 
 @dataclass(frozen=True)
@@ -67,16 +70,20 @@ class Renderer:
         self._live: np.ndarray | None = None  # render_live's frame buffer
         self._live_background: np.ndarray | None = None
         self._drawn: tuple[int, int, int, int] | None = None  # the patch the ball was drawn in last
+        self._noise_table: np.ndarray | None = None  # render_live's noise draws, made at its first frame
+        self._noise_place = random.Random(cfg.seed)  # where in the table each patch's noise is read
+        # the sub-exposure times [s] around mid-exposure, one row each (the blur's samples)
+        self._taus = (((np.arange(cfg.blur_samples) + 0.5) / cfg.blur_samples - 0.5) * exposure_s)[:, None]
+        self._depth_row = camera.R[2]  # a point's depth along the optical axis: R[2] . p + t[2] [m]
+        self._f_radius = 0.5 * (camera.K[0, 0] + camera.K[1, 1]) * ball_radius_m  # radius [px] times depth [m]
 
     def _ball(self, p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """Pixel centres and radii of the ball at the sub-exposure positions (None: behind the camera)."""
-        taus = ((np.arange(self.cfg.blur_samples) + 0.5) / self.cfg.blur_samples - 0.5) * self.exposure
-        positions = np.asarray(p, float) + np.outer(taus, v)
-        depth = self.camera.depth(positions)
-        if not np.all(depth > 0):
+        positions = p + self._taus * v
+        depth = positions @ self._depth_row + self.camera.t[2]
+        if not depth.min() > 0.0:
             return None
-        f = 0.5 * (self.camera.K[0, 0] + self.camera.K[1, 1])
-        return self.camera.project(positions), f * self.radius / np.maximum(depth, 1e-3)
+        return self.camera.project(positions), self._f_radius / np.maximum(depth, 1e-3)
 
     def _noise(self, shape: tuple[int, ...]) -> np.ndarray:
         return self.rng.normal(0.0, self.cfg.noise_sigma, shape).astype(np.float32)
@@ -116,38 +123,78 @@ class Renderer:
             return self._live
         centres, radii = ball
         h, w = self._live.shape[:2]
-        r_max = float(radii.max()) + 2.0
-        x0, y0 = (max(int(np.floor(c - r_max)), 0) for c in centres.min(axis=0))
-        x1, y1 = (int(np.ceil(c + r_max)) for c in centres.max(axis=0))
-        x1, y1 = min(x1, w), min(y1, h)
-        if x1 <= x0 or y1 <= y0:
+        box = _bounds(centres, radii, w, h)
+        if box is None:
             return self._live
+        x0, y0, x1, y1 = box
         patch = self.background[y0:y1, x0:x1].astype(np.float32)
-        self._disc(patch, centres - np.array([x0, y0], float), radii, BALL_BGR)
+        _shade(patch, centres - np.array([x0, y0], float), radii, BALL_BGR)
         if self.cfg.noise_sigma > 0:
-            patch += self._noise(patch.shape)
-        self._live[y0:y1, x0:x1] = np.clip(patch, 0, 255).astype(np.uint8)
-        self._drawn = (x0, y0, x1, y1)
+            patch += self._live_noise(y1 - y0, x1 - x0)
+        np.clip(patch, 0.0, 255.0, out=patch)
+        self._live[y0:y1, x0:x1] = patch
+        self._drawn = box
         return self._live
+
+    def _live_noise(self, rows: int, columns: int) -> np.ndarray:
+        """Sensor noise for a patch: a window at a random place of a table of independent draws
+        (made once), so each frame's noise is independent of the last at a fraction of a draw's cost."""
+        if self._noise_table is None:
+            self._noise_table = self._noise((NOISE_TABLE_PX, NOISE_TABLE_PX, 3))
+        if rows >= NOISE_TABLE_PX or columns >= NOISE_TABLE_PX:  # a ball close to the lens
+            return self._noise((rows, columns, 3))
+        i = self._noise_place.randrange(NOISE_TABLE_PX - rows)
+        j = self._noise_place.randrange(NOISE_TABLE_PX - columns)
+        return self._noise_table[i : i + rows, j : j + columns]
 
     def _disc(self, frame: np.ndarray, centres: np.ndarray, radii: np.ndarray, colour: np.ndarray) -> None:
         h, w = frame.shape[:2]
-        r_max = float(radii.max()) + 2.0
-        lo = np.floor(centres.min(axis=0) - r_max).astype(int)
-        hi = np.ceil(centres.max(axis=0) + r_max).astype(int)
-        x0, y0 = max(lo[0], 0), max(lo[1], 0)
-        x1, y1 = min(hi[0], w), min(hi[1], h)
-        if x1 <= x0 or y1 <= y0:
-            return
-        # every sub-exposure disc at once, (samples, rows, columns): one array pass each, not one per sample
-        xs = np.arange(x0, x1, dtype=float)[None, None, :]  # OpenCV: pixel centres at integer coordinates
-        ys = np.arange(y0, y1, dtype=float)[None, :, None]
-        r = radii[:, None, None]
-        d = np.hypot(xs - centres[:, 0, None, None], ys - centres[:, 1, None, None])
-        c = np.clip(r - d + 0.5, 0.0, 1.0)  # analytic edge coverage
-        s = np.sqrt(np.clip(1.0 - (d / r) ** 2, 0.0, 1.0))  # Lambert-like shading
-        cover = c.mean(axis=0)
-        shade = (c * (0.55 + 0.45 * s)).mean(axis=0)
-        patch = frame[y0:y1, x0:x1]
-        patch *= (1.0 - cover)[..., None]
-        patch += shade[..., None] * colour[None, None, :]
+        box = _bounds(centres, radii, w, h)
+        if box is not None:
+            x0, y0, x1, y1 = box
+            _shade(frame[y0:y1, x0:x1], centres - np.array([x0, y0], float), radii, colour)
+
+
+def _bounds(centres: np.ndarray, radii: np.ndarray, w: int, h: int) -> tuple[int, int, int, int] | None:
+    """x0, y0, x1, y1 [px] of the patch the discs touch within a w x h frame (None: outside it)."""
+    r_max = float(radii.max()) + 2.0
+    (cx_lo, cy_lo), (cx_hi, cy_hi) = centres.min(axis=0), centres.max(axis=0)
+    x0, y0 = max(math.floor(cx_lo - r_max), 0), max(math.floor(cy_lo - r_max), 0)
+    x1, y1 = min(math.ceil(cx_hi + r_max), w), min(math.ceil(cy_hi + r_max), h)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return x0, y0, x1, y1
+
+
+def _shade(patch: np.ndarray, local: np.ndarray, radii: np.ndarray, colour: np.ndarray) -> None:
+    """The ball's discs at the sub-exposure centres `local` [px, in the patch] drawn into patch
+    (float32 BGR, in place): analytic edge coverage, Lambert-like shading, averaged over the samples.
+
+    Every sample at once, (samples, rows, columns), in float32 and in place: a patch is a few
+    hundred pixels, so the cost is the number of array operations, not their size."""
+    rows, columns = patch.shape[:2]
+    local = local.astype(np.float32)  # OpenCV: pixel centres at integer coordinates
+    dx = np.arange(columns, dtype=np.float32)[None, :] - local[:, :1]  # (samples, columns)
+    dy = np.arange(rows, dtype=np.float32)[None, :] - local[:, 1:]  # (samples, rows)
+    dx *= dx
+    dy *= dy
+    d2 = dy[:, :, None] + dx[:, None, :]
+    r = radii.astype(np.float32)[:, None, None]
+    c = np.sqrt(d2)
+    np.subtract(r + 0.5, c, out=c)
+    np.clip(c, 0.0, 1.0, out=c)  # coverage of each pixel by the disc
+    d2 /= -(r * r)
+    d2 += 1.0
+    np.maximum(d2, 0.0, out=d2)
+    np.sqrt(d2, out=d2)  # shading: sqrt(1 - (d / r)^2)
+    d2 *= 0.45
+    d2 += 0.55
+    d2 *= c
+    n = 1.0 / len(radii)
+    cover = c.sum(axis=0)
+    cover *= -n
+    cover += 1.0
+    shade = d2.sum(axis=0)
+    shade *= n
+    patch *= cover[..., None]
+    patch += shade[..., None] * colour.astype(np.float32)

@@ -55,6 +55,29 @@ def test_a_whole_flight_is_triangulated_within_3_mm_rms(cfg, hd):
     assert np.sqrt(np.mean(np.square(errors))) <= 0.003
 
 
+def test_the_live_path_draws_the_ball_the_full_frame_renderer_draws_and_restores_the_background(cfg):
+    """render_live (the capture's stand-in at camera rates) draws the same ball as render: the
+    detected centres of a flight agree to a twentieth of a pixel (only the noise draws differ),
+    the patch's noise has the configured spread, and the last ball's patch is background again."""
+    cams, renderers = stereo(cfg, False)
+    det = BallDetector(cfg.perception.detector)
+    live = Renderer(cams["ca"], cfg.perception.render, cfg.physics.ball.radius_m, 0.001)
+    gaps = []
+    for truth in flight(cfg, 60):
+        full = det.detect(renderers["ca"].render(truth.p, truth.v))
+        fast = det.detect(live.render_live(truth.p, truth.v))
+        assert full is not None and fast is not None
+        gaps.append(np.linalg.norm(full.px - fast.px))
+    assert np.median(gaps) < 0.05 and max(gaps) < 0.15
+    x0, y0, x1, y1 = live._drawn
+    drawn = live._live[y0:y1, x0:x1].copy()
+    frame = live.render_live(np.array([0.0, -10.0, 5.0]), np.zeros(3))  # behind the camera: no ball
+    assert np.array_equal(frame, live._live_background) and not np.array_equal(drawn, frame[y0:y1, x0:x1])
+    noise = np.concatenate([live._live_noise(20, 20).ravel() for _ in range(200)])
+    assert abs(noise.std() - cfg.perception.render.noise_sigma) < 0.05 * cfg.perception.render.noise_sigma
+    assert abs(noise.mean()) < 0.1
+
+
 def test_the_region_of_interest_ignores_a_distractor_that_full_frame_search_could_take(cfg):
     cams, _ = stereo(cfg, False)
     render_cfg = replace(cfg.perception.render, distractors=4, seed=9)
