@@ -47,7 +47,9 @@ class SimNode(Node):
         )
         self.tick_period_s = 1.0 / cfg.sim.rally.frame_rate_hz
 
-    latest_only = frozenset({"arm.state"})
+    # the racket's track (app/sim/racket_track.py) takes every arm state, read in a batch just
+    # before each tick that uses them: one wake-up per frame instead of one more per state (250 Hz)
+    read_at_tick = frozenset({"arm.state"})
 
     def inputs(self) -> dict[str, tuple[str, ...]]:
         return {"arm": ("arm.state",)}

@@ -3,12 +3,14 @@ any exception survived, health in the heartbeat and the status, SIGHUP, floods."
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -146,38 +148,67 @@ def test_a_service_drops_and_counts_malformed_messages_and_stops_on_sigterm(bus_
         ctx.term()
 
 
-def test_a_burst_of_latest_only_messages_is_handled_newest_only_and_the_rest_counted(bus_cfg):
-    """A capture process that fell behind renders the newest camera trigger, not a backlog."""
-
-    class Newest(Recording):
-        latest_only = frozenset({"sim.truth"})
-
-    c = bus_cfg
-    node = Newest()
+@contextlib.contextmanager
+def fed_by_sim(c, node: Recording, take: Callable[[Service], None]):
+    """node in a Service on the bus, and the sim's publisher once its subscription has joined
+    (take: how the service takes what waits); yields (service, publisher, t0 [s])."""
     service = Service(node, c)
     ctx = zmq.Context()
     sim = secured(ctx, c.bus, "sim")
     pub = Publisher(ctx, endpoint(c.bus.endpoints["sim"], c.bus), "sim", 100, security=sim)
     try:
         t0 = time.time()  # a message's times must be near the receiver's clock (app/bus/meaning.py)
-        frames = [truth(t0 + 0.005 * k, k + 1) for k in range(6)]
         deadline = time.monotonic() + 5.0
         while not node.seen and time.monotonic() < deadline:  # the subscription takes a moment to join
-            pub.publish(frames[0])
+            pub.publish(truth(t0))
             if service.subs[0].socket.poll(50):
-                service._on_sub(service.subs[0])
+                take(service)
         node.seen.clear()
-        before = service.superseded
-        for msg in frames[1:]:
-            pub.publish(msg)
-        time.sleep(0.2)  # all five wait in the queue, as behind a stalled process
-        service._on_sub(service.subs[0])
-        assert node.seen == [frames[-1].ball_id] and service.superseded - before == 4
+        yield service, pub, t0
     finally:
         pub.close()
         sim.close()
         ctx.term()
         service._close_sockets()
+
+
+def test_a_burst_of_latest_only_messages_is_handled_newest_only_and_the_rest_counted(bus_cfg):
+    """A capture process that fell behind renders the newest camera trigger, not a backlog."""
+
+    class Newest(Recording):
+        latest_only = frozenset({"sim.truth"})
+
+    node = Newest()
+    with fed_by_sim(bus_cfg, node, lambda s: s._on_sub(s.subs[0])) as (service, pub, t0):
+        frames = [truth(t0 + 0.005 * k, k + 1) for k in range(1, 6)]
+        before = service.superseded
+        for msg in frames:
+            pub.publish(msg)
+        time.sleep(0.2)  # all five wait in the queue, as behind a stalled process
+        service._on_sub(service.subs[0])
+        assert node.seen == [frames[-1].ball_id] and service.superseded - before == 4
+
+
+def test_inputs_read_at_tick_are_all_handled_in_order_just_before_the_tick_not_at_arrival(bus_cfg):
+    """The physics stub's racket track takes every arm state, in a batch before each frame: a
+    burst that arrived between two ticks is handled whole, in order, then the tick; none is
+    superseded."""
+
+    class AtTick(Recording):
+        tick_period_s = 0.005
+        read_at_tick = frozenset({"sim.truth"})
+
+        def on_tick(self, now):
+            self.seen.append("tick")
+            return []
+
+    node = AtTick()
+    with fed_by_sim(bus_cfg, node, lambda s: s._tick(s.subs)) as (service, pub, t0):
+        for k in range(5):
+            pub.publish(truth(t0 + 0.001 * k, k + 1))
+        time.sleep(0.2)  # all five wait in the queue between two ticks
+        service._tick(service.subs)
+        assert node.seen == [1, 2, 3, 4, 5, "tick"] and service.superseded == 0
 
 
 def test_the_gc_watch_times_full_collections_and_forgets_the_start_up_one():
