@@ -445,7 +445,9 @@ class Loop:
 
     def stop(self) -> None:
         self.stopping = True
-        with contextlib.suppress(BlockingIOError):
+        # BlockingIOError: a wake-up is already pending; OSError: the loop saw `stopping`, ended
+        # and closed its socket before this thread's send (nothing left to wake)
+        with contextlib.suppress(OSError):
             self._wake_w.send(b"\0")
 
     def run(self, on_reload: Callable[[], None] | None = None) -> None:

@@ -146,6 +146,14 @@ def test_loop_runs_handlers_and_timers_and_stops_from_another_thread(ctx, tmp_pa
     assert got
 
 
+def test_a_stop_from_another_thread_after_the_loop_closed_is_harmless():
+    """The loop may see `stopping` and close before the other thread's wake-up byte is sent."""
+    loop = Loop(handle_signals=False)
+    loop.close()
+    loop.stop()
+    assert loop.stopping
+
+
 def test_a_timer_keeps_its_grid_skips_what_a_stall_missed_and_says_how_late_each_call_is():
     """The servo's setpoints stand for the slots of this grid (app/arm/cycle.py)."""
     loop = Loop(handle_signals=False)
