@@ -124,6 +124,10 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
             problems.append(f"not running after {START_TIMEOUT_S:.0f} s: {sorted({*DEVICES, *ROBOT} - running)}")
         else:
             sup.start(["sim"])
+            # the CPU is measured over the rallies: from when the stub runs, not over its start-up
+            # (it builds its pool of reachable serves first: about 10 s of one core)
+            if "sim" not in _wait_running(sub, sup, {"sim"}, START_TIMEOUT_S):
+                problems.append(f"the physics stub was not running after {START_TIMEOUT_S:.0f} s")
             pids = {name: c.proc.pid for name, c in sup.children.items() if c.proc is not None}
             meter.start(pids, time.monotonic())
             slowed = f", slowed to {cfg.sim.time_scale:g} of real time" if cfg.sim.time_scale != 1.0 else ""
