@@ -87,7 +87,8 @@ class Camera:
         return px.reshape(-1, 2)
 
     def depth(self, points: np.ndarray) -> np.ndarray:
-        return (np.asarray(points, float).reshape(-1, 3) @ self.R.T + self.t)[:, 2]
+        """World points (n, 3) [m] -> their depth along the optical axis, R[2] . p + t[2] [m] (n,)."""
+        return np.asarray(points, float).reshape(-1, 3) @ self.R[2] + self.t[2]
 
     def normalise(self, pixels: np.ndarray) -> np.ndarray:
         """Distorted pixels (n, 2) -> undistorted normalised coordinates (n, 2)."""

@@ -39,9 +39,7 @@ class Renderer:
 
     def __init__(self, camera: Camera, cfg: RenderConfig, ball_radius_m: float, exposure_s: float) -> None:
         self.camera = camera
-        self.exposure = exposure_s
         self.cfg = cfg
-        self.radius = ball_radius_m
         self.rng = np.random.default_rng(cfg.seed)
         w, h = camera.size
         bg = np.zeros((h, w, 3), np.uint8)
@@ -74,13 +72,12 @@ class Renderer:
         self._noise_place = random.Random(cfg.seed)  # where in the table each patch's noise is read
         # the sub-exposure times [s] around mid-exposure, one row each (the blur's samples)
         self._taus = (((np.arange(cfg.blur_samples) + 0.5) / cfg.blur_samples - 0.5) * exposure_s)[:, None]
-        self._depth_row = camera.R[2]  # a point's depth along the optical axis: R[2] . p + t[2] [m]
         self._f_radius = 0.5 * (camera.K[0, 0] + camera.K[1, 1]) * ball_radius_m  # radius [px] times depth [m]
 
     def _ball(self, p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """Pixel centres and radii of the ball at the sub-exposure positions (None: behind the camera)."""
         positions = p + self._taus * v
-        depth = positions @ self._depth_row + self.camera.t[2]
+        depth = self.camera.depth(positions)
         if not depth.min() > 0.0:
             return None
         return self.camera.project(positions), self._f_radius / np.maximum(depth, 1e-3)
