@@ -4,7 +4,9 @@ Each cycle it samples the trajectory in force one period after the slot of the l
 the cycle stands for (whole periods apart however late the host runs it, app/arm/cycle.py),
 sends it through the safety limiter to the drives followed by the SYNC that applies it (the
 cycle owns the SYNC, so each drive takes exactly one setpoint per SYNC however the host's timer
-jitters), watches them, and publishes arm.state with the measured joints. A new arm.command
+jitters), watches them, and publishes arm.state with the measured joints. A cycle first reads what waited
+since the last: the drives' answers on the bus and the fsm's and the tracker's messages, so the
+process wakes once a cycle (no CAN receive thread, no wake-up per message). A new arm.command
 takes over at its first knot time (it starts on the old one's path; what the servo had corrected
 fades out). Commands whose knots are already over are stale, commands outside the arm's limits
 are refused (both counted: app/arm/command_check.py). With `servo_correction.enabled` each newer
@@ -42,7 +44,7 @@ from services.transport import runtime_dir
 
 log = logging.getLogger("ttbot.arm")
 # how long a thread may hold the GIL while another waits (Python's default is 5 ms, more than a
-# servo period): the CAN notifier thread must hand over each cycle's frames within the cycle.
+# servo period): a drive configured again (SDO, a thread of its own) must not hold up a cycle.
 SWITCH_INTERVAL_S = 0.0005
 
 
@@ -74,6 +76,9 @@ class ArmNode(Node):
         self._fault = ""  # the fault already counted
 
     latest_only = frozenset({"ball.prediction", "arm.lease"})
+    # read just before each cycle, which is when they take effect (a prediction moves the setpoint of
+    # the cycle that reads it, a command takes over at a cycle): the loop wakes for its timer only
+    read_at_tick = frozenset({"arm.command", "arm.lease", "ball.prediction"})
 
     def inputs(self) -> dict[str, tuple[str, ...]]:
         if self.correction.enabled:
@@ -84,6 +89,7 @@ class ArmNode(Node):
         sys.setswitchinterval(SWITCH_INTERVAL_S)
         self.link.open()
         self.hold = self.link.bring_up()
+        self.link.read_in_cycle()  # no CAN receive thread from here on: each cycle reads the bus
         log.info("drives enabled", extra={"fields": {"q": [round(float(v), 4) for v in self.hold]}})
         return []
 
@@ -117,6 +123,7 @@ class ArmNode(Node):
     def on_tick(self, now: float) -> list[Message]:
         """One servo cycle. Whatever fails in the logic, the cycle (and its SYNC) still goes out."""
         self.count["cycles"] += 1
+        self.link.receive(now)  # the drives' answers to the last SYNC, before they are used
         # the setpoint one period after this cycle's slot of the timer's grid, not after the moment it
         # ran: whole periods apart, as the drives play them (app/arm/cycle.py)
         t_set = now - self.tick_late_s + self.tick_period_s
@@ -227,6 +234,7 @@ class ArmNode(Node):
         out = dict(self.count)
         for kind, n in self.link.limiter.counts.items():
             out[f"limited_{kind}"] = n
+        out["can_receive_errors"] = self.link.receive_errors
         return out
 
     def close(self) -> None:

@@ -24,6 +24,7 @@ import contextlib
 import errno
 import fcntl
 import logging
+import math
 import os
 import signal
 import socket
@@ -44,6 +45,7 @@ from app.clock import REAL_TIME, Clock
 from app.config.bus import BusConfig
 from app.errors import TtbotError
 from services.auth import OPERATOR, KeyRing, LoopZap, check_private, thread_zap
+from services.timerfd import open_timer
 
 log = logging.getLogger("ttbot.transport")
 MAX_BATCH = 256  # messages taken from one socket per readiness: the loop's timers run between batches
@@ -414,6 +416,9 @@ class Loop:
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
         self.poller.register(self._wake_r, zmq.POLLIN)
+        self._timer_fd = open_timer()  # wakes the poller at a timer's due time (services/timerfd.py)
+        if self._timer_fd is not None:
+            self.poller.register(self._timer_fd.fd, zmq.POLLIN)
         self._handlers: dict[Any, Callable[[], None]] = {}
         self._timers: list[list[Any]] = []  # [next_due, period_s, callback]
         self.late_s = 0.0  # of the timer callback running: how long after its slot it was called [s]
@@ -454,12 +459,20 @@ class Loop:
         """Poll until stopped; handlers run when their socket is readable, timers when due."""
         while not self.stopping:
             now = time.monotonic()
-            wait_ms = (min((t[0] for t in self._timers), default=now + 1.0) - now) * 1000.0
-            if 0.0 < wait_ms < 1.0:
-                # zmq polls in whole milliseconds: the last fraction is slept, not spun with poll(0)
-                time.sleep(wait_ms / 1000.0)
-                wait_ms = 0.0
-            ready = dict(self.poller.poll(int(max(0.0, wait_ms))))
+            due = min((t[0] for t in self._timers), default=now + 1.0)
+            wait_ms = (due - now) * 1000.0
+            timer_fd = self._timer_fd
+            if timer_fd is not None:
+                timer_fd.arm(due)  # one wake-up at the due time; the poll's own timeout only backs it up
+                ready = dict(self.poller.poll(max(0, math.ceil(wait_ms)) + 1))
+                if timer_fd.fd in ready:
+                    timer_fd.clear()
+            else:
+                if 0.0 < wait_ms < 1.0:
+                    # zmq polls in whole milliseconds: the last fraction is slept, not spun with poll(0)
+                    time.sleep(wait_ms / 1000.0)
+                    wait_ms = 0.0
+                ready = dict(self.poller.poll(int(max(0.0, wait_ms))))
             if self._wake_r in ready:
                 with contextlib.suppress(BlockingIOError):
                     self._wake_r.recv(4096)
@@ -486,3 +499,5 @@ class Loop:
             signal.set_wakeup_fd(self._old_wakeup)
         self._wake_r.close()
         self._wake_w.close()
+        if self._timer_fd is not None:
+            self._timer_fd.close()

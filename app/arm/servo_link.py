@@ -54,6 +54,7 @@ from app.schema import param
 log = logging.getLogger("ttbot.arm.link")
 
 IN_PROCESS = ("virtual",)  # interfaces whose simulated drives must live in the servo's process
+MAX_FRAMES_PER_CYCLE = 512  # a cycle reads at most this many frames; a flood waits for the next cycles
 # fault kinds: a drive's own fault needs an explicit reset; the others may clear by the automatic rule
 DRIVE, COMMUNICATION, COMMAND, TIMING, INTERNAL = "drive", "communication", "command", "timing", "internal"
 
@@ -127,6 +128,8 @@ class ServoLink:
         self._beat_every = max(1, round(cfg.heartbeat_ms / 1000.0 / self.period))  # cycles per master heartbeat
         self._cycles = 0
         self._lock = threading.Lock()
+        self.in_cycle = False  # the cycle reads the bus (read_in_cycle), not the CAN stack's thread
+        self.receive_errors = 0  # frames a CANopen callback failed on (logged)
 
     # -- the bus -----------------------------------------------------------------------------
 
@@ -159,6 +162,43 @@ class ServoLink:
             node.emcy.add_callback(lambda err, nid=node_id: self._on_emcy(nid, err))
             node.nmt.add_heartbeat_callback(lambda state, j=joint: self._on_nmt(j, state))
             self.nodes.append(node)
+
+    def read_in_cycle(self) -> None:
+        """From now on the servo cycle reads the bus itself (`receive`), as a cyclic master's task
+        reads its inputs, computes and writes its outputs: the CAN stack's notifier thread woke
+        for every datagram (the drives' answers to each SYNC, 250 a second), and a wake-up costs
+        more than the frames it brings (docs/realtime.md). The drives answer a SYNC within the
+        cycle, so the next cycle reads every answer to the last one, as the thread did before it.
+        SDO transfers of a drive configured again (a thread of its own) get their answers through
+        the cycle's reads too."""
+        notifier, self.network.notifier = self.network.notifier, None
+        if notifier is not None:
+            notifier.stop()
+        self.in_cycle = True
+
+    def receive(self, now: float) -> int:
+        """Every frame waiting on the bus into the CANopen stack (PDOs, heartbeats, EMCYs, SDO
+        answers), at most MAX_FRAMES_PER_CYCLE; returns how many. A bus that fails to read stops
+        the arm; a frame a callback fails on is logged and counted, as the notifier did."""
+        bus, network = self.network.bus, self.network
+        n = 0
+        while n < MAX_FRAMES_PER_CYCLE:
+            try:
+                msg = bus.recv(0.0)
+            except can.CanError as err:
+                self.stop(f"CAN receive failed: {err}", COMMUNICATION, now)
+                return n
+            if msg is None:
+                return n
+            n += 1
+            if msg.is_error_frame or msg.is_remote_frame:
+                continue
+            try:
+                network.notify(msg.arbitration_id, msg.data, msg.timestamp)
+            except Exception as err:  # one bad frame must not keep the others from the stack
+                self.receive_errors += 1
+                log.error(f"CAN frame 0x{msg.arbitration_id:03X}: {type(err).__name__}: {err}")
+        return n
 
     def _on_emcy(self, node_id: int, err) -> None:
         if err.code == 0:

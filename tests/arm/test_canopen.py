@@ -10,11 +10,12 @@ import itertools
 import time
 from dataclasses import replace
 
+import can
 import numpy as np
 import pytest
 
 from app.arm.kinematics import ArmModel
-from app.arm.servo_link import ServoLink
+from app.arm.servo_link import MAX_FRAMES_PER_CYCLE, ServoLink
 from app.arm.sim_drives import DriveBank
 from app.arm.strike import plan_strike
 from app.clock import Clock
@@ -64,10 +65,12 @@ def test_bring_up_enables_every_drive_in_cyclic_synchronous_position_mode(link, 
     assert link.check(time.time()) == ""
 
 
-def cycles(link, n: int, q=None) -> None:
-    """n servo cycles in real time at the measured position (or q)."""
+def cycles(link, n: int, q=None, read: bool = False) -> None:
+    """n servo cycles in real time at the measured position (or q), each reading the bus first if `read`."""
     for _ in range(n):
         now = time.time()
+        if read:
+            link.receive(now)
         link.cycle(link.positions() if q is None else q, now)
         time.sleep(max(0.0, now + link.period - time.time()))
 
@@ -215,3 +218,53 @@ def test_the_drive_bank_sends_each_pdo_as_one_frame_per_sync(link):
     stamps = link.stamp.copy()
     cycles(link, 2)
     assert np.all(link.stamp > stamps)  # every drive's position TPDO came at each SYNC
+
+
+def test_read_in_cycle_the_drives_answers_wait_on_the_bus_until_the_cycle_reads_them(link):
+    link.bring_up()
+    link.read_in_cycle()
+    assert link.network.notifier is None  # no receive thread: nothing reads the bus but the cycle
+    stamps = link.stamp.copy()
+    link.cycle(link.positions(), time.time())  # setpoints and the SYNC: the drives answer it
+    time.sleep(0.05)
+    assert (link.stamp == stamps).all()  # their answers wait on the bus
+    assert link.receive(time.time()) >= 7  # a position TPDO from every drive (and what else came)
+    assert (link.stamp > stamps).all()
+    assert link.receive(time.time()) == 0
+    cycles(link, 10, read=True)  # a cycle that reads first keeps every drive enabled and fresh
+    assert link.check(time.time()) == "" and link.states() == ["OPERATION ENABLED"] * 7
+
+
+def test_read_in_cycle_a_frame_a_callback_fails_on_is_counted_and_the_others_are_read(link):
+    link.bring_up()
+    link.read_in_cycle()
+    link.receive(time.time())
+
+    def failing(can_id, data, timestamp):
+        raise ValueError("a callback that fails")
+
+    link.network.subscribe(0x7FE, failing)
+    for msg in [can.Message(arbitration_id=i, data=b"\x05", is_extended_id=False) for i in (0x7FE, 0x701)]:
+        link.bank.network.bus.send(msg)
+    beat = link.nodes[0].nmt.timestamp
+    assert link.receive(time.time()) >= 2  # (a heartbeat may have come too)
+    assert link.receive_errors == 1
+    assert link.nodes[0].nmt.timestamp > beat  # the heartbeat after the bad frame was read
+    assert link.check(time.time()) == ""
+
+
+def test_read_in_cycle_a_flood_is_read_over_several_cycles_and_a_failing_bus_stops_the_arm(link, monkeypatch):
+    link.bring_up()
+    link.read_in_cycle()
+    link.receive(time.time())
+    for _ in range(MAX_FRAMES_PER_CYCLE + 100):
+        link.bank.network.bus.send(can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False))
+    assert link.receive(time.time()) == MAX_FRAMES_PER_CYCLE  # a cycle is not held up by a flood
+    assert 100 <= link.receive(time.time()) < MAX_FRAMES_PER_CYCLE  # the rest (and heartbeats since)
+
+    def broken(timeout=None):
+        raise can.CanOperationError("the adapter is gone")
+
+    monkeypatch.setattr(link.network.bus, "recv", broken)
+    link.receive(time.time())
+    assert link.fault == "CAN receive failed: the adapter is gone" and link.fault_kind == "communication"

@@ -198,6 +198,8 @@ def test_the_drives_quick_stop_themselves_when_the_master_goes_silent(node, vari
         n.emcy.add_callback(lambda err, nid=n.id: emcy.append((nid, err.code)))
     time.sleep(0.3)  # no cycle, no SYNC, no master heartbeat: the master timeout is 100 ms
     assert all(d.state == "QUICK STOP ACTIVE" for d in node.link.bank.drives)
+    assert not emcy  # the cycle reads the bus, and none ran
+    node.link.receive(time.time())  # what the next cycle reads first
     assert sorted(emcy) == [(i, 0x8130) for i in range(1, 8)]
 
 

@@ -17,6 +17,7 @@ import pytest
 import zmq
 
 from app.bus.messages import BallObservation, Heartbeat
+from services import transport
 from services.transport import Loop, Publisher, Subscriber, endpoint
 
 OBS = BallObservation(t=1.0, p=(0.0, 1.0, 0.3), cameras=("ca", "cb"), residual_px=0.2, t_capture=1.0)
@@ -176,6 +177,49 @@ def test_a_timer_keeps_its_grid_skips_what_a_stall_missed_and_says_how_late_each
     assert np.all(np.abs(steps - np.round(steps)) < 0.01) and np.all(steps > 0.99)  # whole periods, on the grid
     assert np.round(steps).sum() == 13 and np.round(steps).max() == 3  # the stall's slots skipped, no burst
     assert all(0.0 <= when - slot < period for when, slot in calls[6:])
+
+
+class CountingPoller:
+    """The loop's zmq.Poller, counting its polls."""
+
+    def __init__(self, poller: zmq.Poller) -> None:
+        self.poller, self.polls = poller, 0
+
+    def register(self, *args) -> None:
+        self.poller.register(*args)
+
+    def poll(self, timeout: int) -> list:
+        self.polls += 1
+        return self.poller.poll(timeout)
+
+
+@pytest.mark.parametrize("timer_fd", [True, False], ids=["timerfd", "poll-and-sleep"])
+def test_a_timer_tick_is_one_wake_up_of_the_loop_and_never_early(monkeypatch, timer_fd):
+    """With the timerfd a tick is one poll and no sleep (a wake-up costs more than the tick's work:
+    services/timerfd.py); without it the loop polls whole milliseconds and sleeps the rest."""
+    if not timer_fd:
+        monkeypatch.setattr(transport, "open_timer", lambda: None)
+    loop = Loop(handle_signals=False)
+    assert (loop._timer_fd is not None) == timer_fd
+    loop.poller = CountingPoller(loop.poller)
+    sleeps = []
+    real_sleep = time.sleep
+    monkeypatch.setattr(transport.time, "sleep", lambda s: (sleeps.append(s), real_sleep(s)))
+    period, lates = 0.0037, []  # not whole milliseconds: the fraction is what the poll cannot wait
+
+    def tick() -> None:
+        lates.append(loop.late_s)
+        if len(lates) == 100:
+            loop.stop()
+
+    loop.every(period, tick)
+    loop.run()
+    loop.close()
+    assert min(lates) >= 0.0  # never before its slot
+    if timer_fd:
+        assert not sleeps and loop.poller.polls <= 110  # one poll a tick (and a few spare)
+    else:
+        assert len(sleeps) >= 50 and loop.poller.polls >= 150
 
 
 SERVICE = textwrap.dedent(
