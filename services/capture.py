@@ -22,7 +22,7 @@ from app.errors import DeviceError
 from app.perception.camera import Camera
 from app.perception.detect import BallDetector
 from app.perception.render import Renderer
-from app.perception.search import LostSearch, PixelTrack
+from app.perception.search import BallInView, LostSearch, PixelTrack
 from app.perception.sources import FrameSource, SyntheticSource, open_source
 from app.perception.triangulate import pair_by_time, triangulate
 from services.runtime import Node
@@ -59,8 +59,10 @@ class CaptureNode(Node):
             "rejected": 0,
             "missing_frames": 0,
             "search_skipped": 0,
+            "out_of_view": 0,
         }
         self.search = LostSearch(cfg.capture.lost_search_every)
+        self.in_view = BallInView(cfg.capture.view_horizon_s, cfg.perception.detector.roi_half_px)
         self.check = MeaningCheck(cfg.limits)
         self.render_cpu_s = 0.0  # CPU of the synthetic cameras' rendering [s]
 
@@ -112,7 +114,14 @@ class CaptureNode(Node):
         seen, pixels = [], []
         for name, (_, frame) in frames.items():
             self.count["frames"] += 1
-            det = self.detector.detect(frame, self.pixels[name].predicted())
+            predicted, guided = self.pixels[name].predicted(), False
+            if predicted is None:  # this camera lost it: where the others see it, if they do
+                searched, predicted = self.in_view.pixel(self.cameras[name], t)
+                if not searched:
+                    self.count["out_of_view"] += 1
+                    continue
+                guided = predicted is not None
+            det = self.detector.detect(frame, predicted, whole_on_miss=not guided)
             self.pixels[name].seen(None if det is None else det.px)
             if det is not None:
                 self.count["detections"] += 1
@@ -136,6 +145,7 @@ class CaptureNode(Node):
         if meaningless is not None:
             self.count[meaningless[0]] = self.count.get(meaningless[0], 0) + 1
             return []
+        self.in_view.seen(t, p)
         self.count["observations"] += 1
         return [obs]
 

@@ -102,6 +102,7 @@ class CaptureConfig:
     cameras: tuple[str, ...] = param(min_length=2)  # cameras it reads (names in [cameras])
     min_cameras: int = param(ge=2, le=16)  # a ball seen by fewer is not triangulated
     lost_search_every: int = param(ge=1, le=10)  # no camera has the ball: full-frame search on every Nth trigger
+    view_horizon_s: float = param(ge=0.0, le=1.0)  # a camera that lost the ball looks where others see it [s]
 
 
 @dataclass(frozen=True)

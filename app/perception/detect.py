@@ -9,12 +9,16 @@ the predicted pixel is searched first; the full frame when the ball is lost.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from app.schema import param
+
+# a pixel's weight in the centroid, red - blue - 60 (saturated to 0..255), as cv2.transform's row
+ORANGE_WEIGHT = np.array([[-1.0, 0.0, 1.0, -60.0]])
 
 
 @dataclass(frozen=True)
@@ -46,14 +50,19 @@ class BallDetector:
         self.kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (cfg.opening_px, cfg.opening_px))
         self.hsv_low, self.hsv_high = np.array(cfg.hsv_low, np.uint8), np.array(cfg.hsv_high, np.uint8)
 
-    def detect(self, frame: np.ndarray, predicted_px: np.ndarray | None = None) -> Detection | None:
-        """The ball in `frame` (BGR), searched near predicted_px first if given."""
+    def detect(
+        self, frame: np.ndarray, predicted_px: np.ndarray | None = None, whole_on_miss: bool = True
+    ) -> Detection | None:
+        """The ball in `frame` (BGR), searched near predicted_px first if given, then in the whole
+        frame (unless not `whole_on_miss`: where the ball is is known, and it is not seen there)."""
         if predicted_px is not None:
             x0, y0, x1, y1 = _window(frame, predicted_px, self.cfg.roi_half_px)
             if x1 > x0 and y1 > y0:
                 found = self._search(frame[y0:y1, x0:x1], np.array([x0, y0], float), predicted_px)
-                if found is not None:
+                if found is not None or not whole_on_miss:
                     return found
+            elif not whole_on_miss:
+                return None
         f = self.cfg.coarse_factor
         if f == 1:
             return self._search(frame, np.zeros(2), predicted_px)
@@ -80,7 +89,9 @@ class BallDetector:
         mask = cv2.inRange(hsv, self.hsv_low, self.hsv_high)
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self.kernel)
         contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        best, best_score = None, -np.inf
+        ox, oy = float(offset[0]), float(offset[1])
+        px, py = (0.0, 0.0) if predicted is None else (float(predicted[0]), float(predicted[1]))
+        best, best_score = None, -math.inf
         for contour in contours:
             area = cv2.contourArea(contour)
             perimeter = cv2.arcLength(contour, True)
@@ -92,16 +103,19 @@ class BallDetector:
             x, y, w, h = cv2.boundingRect(contour)
             x0, y0 = max(x - 2, 0), max(y - 2, 0)
             patch = image[y0 : y + h + 2, x0 : x + w + 2]
-            # weight: how orange a pixel is, max(red - blue - 60, 0) (exact in saturating uint8)
-            weight = cv2.subtract(cv2.subtract(patch[..., 2], patch[..., 0]), 60)
-            m = cv2.moments(weight)
+            # weight: how orange a pixel is, max(red - blue - 60, 0), in one saturating uint8 pass
+            m = cv2.moments(cv2.transform(patch, ORANGE_WEIGHT))
             if m["m00"] <= 0:
                 continue
-            centre = np.array([x0 + m["m10"] / m["m00"], y0 + m["m01"] / m["m00"]]) + offset
-            score = circularity * area if predicted is None else -float(np.linalg.norm(centre - predicted))
+            # the centre in plain floats: numpy's per-call cost on two numbers was a fifth of a search
+            cx, cy = x0 + m["m10"] / m["m00"] + ox, y0 + m["m01"] / m["m00"] + oy
+            score = circularity * area if predicted is None else -math.hypot(cx - px, cy - py)
             if score > best_score:
-                best, best_score = Detection(centre, float(area), float(circularity)), score
-        return best
+                best_score, best = score, (cx, cy, area, circularity)
+        if best is None:
+            return None
+        cx, cy, area, circularity = best
+        return Detection(np.array([cx, cy]), float(area), float(circularity))
 
 
 def _window(frame: np.ndarray, centre: np.ndarray, half: int) -> tuple[int, int, int, int]:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from app.perception.camera import Camera
+
 
 class PixelTrack:
     """Where the ball will be in one camera's next frame: constant pixel velocity from the last two."""
@@ -40,3 +42,43 @@ class LostSearch:
             return True
         self.lost_triggers += 1
         return self.lost_triggers % self.every == 0
+
+
+class BallInView:
+    """Where the ball is in a camera that lost it while the others kept it: the last triangulated
+    point, moved on at the velocity of the last two (constant velocity over a few frames), projected
+    into that camera. Inside its frame (or within `margin_px` of it) the window there is searched,
+    and only the window: the ball is not in view where it is known to be (at the frame's edge,
+    occluded); outside by more (or behind the camera) the frame is not searched at all. A full-frame
+    search costs about seven window searches, and a ball out of one camera's view (each pair sees
+    one half of the table) was searched for in every frame while the others tracked it."""
+
+    def __init__(self, horizon_s: float, margin_px: float) -> None:
+        self.horizon_s = horizon_s  # how long after the last triangulation the guide holds [s]
+        self.margin_px = margin_px
+        self.t: float | None = None
+        self.p = np.zeros(3)  # [m]
+        self.v = np.zeros(3)  # [m/s]
+
+    def seen(self, t: float, p: np.ndarray) -> None:
+        """A triangulated ball at time t [s], p [m]."""
+        if self.t is not None and 0.0 < t - self.t <= self.horizon_s:
+            self.v = (p - self.p) / (t - self.t)
+        else:
+            self.v = np.zeros(3)
+        self.t, self.p = t, p
+
+    def pixel(self, camera: Camera, t: float) -> tuple[bool, np.ndarray | None]:
+        """(searched, where to look first) for `camera` at time t [s]: (True, None) with no guide
+        (a full-frame search), (False, None) for a ball out of its view."""
+        if self.t is None or not 0.0 <= t - self.t <= self.horizon_s:
+            return True, None
+        p = self.p + self.v * (t - self.t)
+        if camera.depth(p)[0] <= 0.0:
+            return False, None
+        px = camera.project(p)[0]
+        w, h = camera.size
+        m = self.margin_px
+        if not (-m <= px[0] <= w + m and -m <= px[1] <= h + m):
+            return False, None
+        return True, px

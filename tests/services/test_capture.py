@@ -32,3 +32,41 @@ def test_a_lost_ball_is_searched_every_nth_trigger_and_a_tracked_one_at_every_tr
     assert first <= every - 1  # found at most every - 1 triggers late
     assert all(isinstance(o[0], BallObservation) for o in out[first:])  # then at every trigger
     assert node.count["search_skipped"] == 12 - 12 // every + first
+
+
+LOW_NEAR = (0.3, -1.75, 0.2)  # [m]: seen by CC and CD only
+
+
+def flight(node: CaptureNode, start: tuple[float, float, float], v: tuple[float, float, float], n: int) -> list:
+    """n triggers of a ball flying from `start` at v [m/s]; each trigger's messages."""
+    out = []
+    for k in range(n):
+        t = 100.0 + k * PERIOD
+        p = tuple(s + vi * k * PERIOD for s, vi in zip(start, v, strict=True))
+        out.append(node.on_message(SimTruth(t=t, ball_id=7, p=p, v=v, w=(0.0,) * 3), 0.0))
+    return out
+
+
+def test_a_camera_the_ball_is_out_of_is_not_searched_while_the_others_track_it(cfg):
+    """Low over the robot's end of the table only CC/CD see the ball (CA/CB's pixels are 100 px and
+    more off their frames): CA/CB got a full-frame search at every trigger."""
+    node = CaptureNode(cfg)
+    out = flight(node, LOW_NEAR, (0.0, -1.0, 0.0), 20)
+    assert all(out[3:])  # observed at every trigger once found
+    seen = {n for o in out for m in o for n in m.cameras}
+    assert seen == {"cc", "cd"}
+    assert node.count["out_of_view"] == 2 * 16  # CA and CB skipped at every trigger after the first observation
+    baseline = CaptureNode(replace(cfg, capture=replace(cfg.capture, view_horizon_s=0.0)))
+    assert [len(o) for o in flight(baseline, LOW_NEAR, (0.0, -1.0, 0.0), 20)] == [len(o) for o in out]
+    assert baseline.count["out_of_view"] == 0
+
+
+def test_a_camera_that_lost_the_ball_finds_it_again_where_the_others_see_it(cfg):
+    node = CaptureNode(cfg)
+    flight(node, (0.3, -0.6, 0.4), (0.0, -2.0, 0.0), 6)
+    node.pixels["ca"].seen(None)  # CA lost the ball (a missed frame, say)
+    guided, where = node.in_view.pixel(node.cameras["ca"], 100.0 + 6 * PERIOD)
+    assert guided and where is not None
+    out = flight(node, (0.3, -0.6 - 6 * 2.0 * PERIOD, 0.4), (0.0, -2.0, 0.0), 1)
+    assert out[0] and "ca" in out[0][0].cameras  # found in the window where the ball was expected
+    assert node.pixels["ca"].last is not None

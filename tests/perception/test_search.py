@@ -1,0 +1,38 @@
+"""Where a camera that lost the ball looks for it: where the other cameras see it, moved on."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.config.loader import config_dir
+from app.perception.camera import Camera
+from app.perception.search import BallInView
+
+
+@pytest.fixture
+def ca(cfg) -> Camera:
+    return Camera.of("ca", cfg.cameras["ca"], config_dir())
+
+
+def test_the_guide_moves_the_ball_on_at_its_velocity_and_projects_it(ca):
+    view = BallInView(horizon_s=0.02, margin_px=40)
+    view.seen(1.000, np.array([0.3, 0.0, 0.4]))
+    view.seen(1.005, np.array([0.3, -0.02, 0.4]))  # -4 m/s along y
+    searched, px = view.pixel(ca, 1.010)
+    assert searched and px == pytest.approx(ca.project(np.array([0.3, -0.04, 0.4]))[0], abs=1e-6)
+
+
+def test_no_guide_before_a_ball_or_after_the_horizon_means_a_full_search(ca):
+    view = BallInView(horizon_s=0.02, margin_px=40)
+    assert view.pixel(ca, 1.0) == (True, None)
+    view.seen(1.0, np.array([0.3, 0.0, 0.4]))
+    assert view.pixel(ca, 1.021) == (True, None)
+    assert view.pixel(ca, 0.99) == (True, None)  # an older frame than the guide
+
+
+@pytest.mark.parametrize("p", [(0.3, -1.8, 0.2), (-2.5, -3.5, 2.0)], ids=["off the frame", "behind the camera"])
+def test_a_ball_out_of_the_cameras_view_is_not_searched(ca, p):
+    view = BallInView(horizon_s=0.02, margin_px=40)
+    view.seen(1.0, np.array(p))
+    assert view.pixel(ca, 1.0) == (False, None)
