@@ -201,8 +201,8 @@ class ArmNode(Node):
         link, cur = self.link, self.current
         return ArmState(
             t=link.sampled_at(),
-            q=tuple(float(v) for v in link.positions()),
-            dq=tuple(float(v) for v in link.velocities()),
+            q=tuple(link.positions().tolist()),
+            dq=tuple(link.velocities().tolist()),
             drive_states=tuple(link.states()),
             fault=link.fault,
             command_seq=cur.traj.cmd.seq if cur else 0,

@@ -13,10 +13,11 @@ does not get its own frames). A frame is a fixed 22-byte record. The frames sent
 `batch()` (a servo cycle's setpoints and SYNC, the drives' answers to one SYNC) travel in one
 datagram: one system call per peer instead of one per frame, and the kernel queues only 10
 datagrams per receiver (net.unix.max_dgram_qlen), which single frames overran. The peer list is
-read from the folder again when the folder changes (a participant joined: its socket was made),
-when a send finds a socket gone, and every second; a dead participant's socket is removed; each
-peer is sent to over a socket connected to it (no path lookup per datagram). The folder lives
-in the runtime folder (0700), so only the service user reaches the drives.
+read from the folder again when the folder changes (a participant joined: its socket was made;
+looked at every 20 ms at most), when a send finds a socket gone, and every second; a dead
+participant's socket is removed; each peer is sent to over a socket connected to it (no path
+lookup per datagram). The folder lives in the runtime folder (0700), so only the service user
+reaches the drives.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from can import BusABC, CanProtocol, Message
 FRAME = struct.Struct("<dIBB8s")  # timestamp [s], arbitration id, flags, dlc, data
 EXTENDED, REMOTE, ERROR = 1, 2, 4
 RESCAN_S = 1.0
+MTIME_CHECK_S = 0.02  # the folder is looked at (a stat) at most this often: not at every one of 500 writes a second
 MAX_DATAGRAM = 64 * 1024
 MAX_BATCH = MAX_DATAGRAM // FRAME.size
 
@@ -66,6 +68,7 @@ class UnixDatagramBus(BusABC):
         self._can_protocol = CanProtocol.CAN_20
         self._peers: dict[str, socket.socket] = {}
         self._scanned = 0.0
+        self._checked = 0.0  # when the folder's mtime was last looked at [monotonic s]
         self._mtime = 0
         self._batch: list[bytes] | None = None
         self._pending: deque[Message] = deque()
@@ -156,8 +159,11 @@ class UnixDatagramBus(BusABC):
                 self._write(b"".join(frames))
 
     def _write(self, data: bytes) -> None:
-        if self._folder_mtime() != self._mtime or time.monotonic() - self._scanned > RESCAN_S:
-            self._scan()  # a participant joined or left (its socket was made or removed)
+        now = time.monotonic()
+        if now - self._checked >= MTIME_CHECK_S:
+            self._checked = now
+            if self._folder_mtime() != self._mtime or now - self._scanned > RESCAN_S:
+                self._scan()  # a participant joined or left (its socket was made or removed)
         gone = []
         for path, peer in self._peers.items():
             try:

@@ -48,8 +48,8 @@ class BallWatch:
             BallTrack(
                 t=state.t,
                 ball_id=self.ball_id,
-                state=tuple(float(v) for v in np.concatenate([state.p, state.v, state.w])),
-                covariance=tuple(float(v) for v in P.ravel()),
+                state=tuple(np.concatenate([state.p, state.v, state.w]).tolist()),  # Python floats, in one call
+                covariance=tuple(P.ravel().tolist()),
                 **env,
             )
         ]
@@ -65,7 +65,7 @@ class BallWatch:
                         p_hit=_vec(pred.p_hit),
                         v_in=_vec(pred.v_in),
                         w_in=_vec(pred.w_in),
-                        covariance=tuple(float(v) for v in pred.covariance.ravel()),
+                        covariance=tuple(pred.covariance.ravel().tolist()),
                         **env,
                     )
                 )
