@@ -128,7 +128,6 @@ class ServoLink:
         self._beat_every = max(1, round(cfg.heartbeat_ms / 1000.0 / self.period))  # cycles per master heartbeat
         self._cycles = 0
         self._lock = threading.Lock()
-        self.in_cycle = False  # the cycle reads the bus (read_in_cycle), not the CAN stack's thread
         self.receive_errors = 0  # frames a CANopen callback failed on (logged)
 
     # -- the bus -----------------------------------------------------------------------------
@@ -174,7 +173,6 @@ class ServoLink:
         notifier, self.network.notifier = self.network.notifier, None
         if notifier is not None:
             notifier.stop()
-        self.in_cycle = True
 
     def receive(self, now: float) -> int:
         """Every frame waiting on the bus into the CANopen stack (PDOs, heartbeats, EMCYs, SDO
