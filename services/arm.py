@@ -4,15 +4,15 @@ Each cycle it samples the trajectory in force one period after the slot of the l
 the cycle stands for (whole periods apart however late the host runs it, app/arm/cycle.py),
 sends it through the safety limiter to the drives followed by the SYNC that applies it (the
 cycle owns the SYNC, so each drive takes exactly one setpoint per SYNC however the host's timer
-jitters), watches them, and publishes arm.state with the measured joints. A cycle first reads what waited
-since the last: the drives' answers on the bus and the fsm's and the tracker's messages, so the
-process wakes once a cycle (no CAN receive thread, no wake-up per message). A new arm.command
-takes over at its first knot time (it starts on the old one's path; what the servo had corrected
-fades out). Commands whose knots are already over are stale, commands outside the arm's limits
-are refused (both counted: app/arm/command_check.py). With `servo_correction.enabled` each newer
-ball.prediction moves the strike in force from the next cycle on (app/arm/servo_correction.py),
-counted by outcome; arm.state carries the capture time of the latest correction and when it
-reached the setpoint.
+jitters), watches them, and publishes arm.state with the measured joints. A cycle first reads
+what waited since the last: the drives' answers on the bus and the fsm's and the tracker's
+messages, so the process wakes once a cycle (no CAN receive thread, no wake-up per message). A
+new arm.command takes over at its first knot time (it starts on the old one's path; what the
+servo had corrected fades out). Commands whose knots are already over are stale, commands
+outside the arm's limits are refused (both counted: app/arm/command_check.py). With
+`servo_correction.enabled` each newer ball.prediction moves the strike in force from the next
+cycle on (app/arm/servo_correction.py), counted by outcome; arm.state carries the capture time
+of the latest correction and when it reached the setpoint.
 
 Safety (app/arm/fault.py): the fsm renews a lease (arm.lease) while it is in command; a stroke
 in motion whose lease runs out is stopped. Any fault, the arm's own logic failing included,
@@ -123,12 +123,12 @@ class ArmNode(Node):
     def on_tick(self, now: float) -> list[Message]:
         """One servo cycle. Whatever fails in the logic, the cycle (and its SYNC) still goes out."""
         self.count["cycles"] += 1
-        self.link.receive(now)  # the drives' answers to the last SYNC, before they are used
         # the setpoint one period after this cycle's slot of the timer's grid, not after the moment it
         # ran: whole periods apart, as the drives play them (app/arm/cycle.py)
         t_set = now - self.tick_late_s + self.tick_period_s
         q_set = self.hold
         try:
+            self.link.receive(now)  # the drives' answers to the last SYNC, before they are used
             q_set = self._setpoint(now, t_set)
         except Exception as err:
             trace = {"trace": traceback.format_exc(limit=4)}

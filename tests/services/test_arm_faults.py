@@ -189,6 +189,20 @@ def test_the_arms_own_logic_failing_stops_the_arm_and_the_cycles_go_on(node):
     assert node.link.bank.drives[0].syncs > syncs  # SYNC goes on
 
 
+def test_a_bus_read_that_fails_unexpectedly_stops_the_arm_and_the_cycles_go_on(node):
+    run(node, 5)
+
+    def broken(now):
+        raise RuntimeError("the stack's dispatch broke")
+
+    node.link.receive = broken
+    run(node, 5, until=lambda: bool(node.link.fault))
+    syncs = node.link.bank.drives[0].syncs
+    settle(node)
+    assert_stopped(node, "internal error: RuntimeError")
+    assert node.link.bank.drives[0].syncs > syncs  # SYNC goes on
+
+
 def test_the_drives_quick_stop_themselves_when_the_master_goes_silent(node, variant):
     if variant.endswith("minimal.eds"):
         pytest.skip("a drive without the consumer heartbeat object 0x1016 cannot watch the master")
