@@ -172,6 +172,15 @@ def late_cycle(node: ArmNode) -> None:
     assert_stopped(node, "servo cycle")
 
 
+def assert_stops_and_syncs_go_on(node: ArmNode, what: str) -> None:
+    """The cycles after a fault of the arm's own: stopped with `what`, the SYNC going on."""
+    run(node, 5, until=lambda: bool(node.link.fault))
+    syncs = node.link.bank.drives[0].syncs
+    settle(node)
+    assert_stopped(node, what)
+    assert node.link.bank.drives[0].syncs > syncs  # SYNC goes on
+
+
 def test_the_arms_own_logic_failing_stops_the_arm_and_the_cycles_go_on(node):
     run(node, 5)
     now = time.time()
@@ -182,11 +191,7 @@ def test_the_arms_own_logic_failing_stops_the_arm_and_the_cycles_go_on(node):
         raise np.linalg.LinAlgError("Singular matrix")
 
     node.current.at = broken
-    run(node, 5, until=lambda: bool(node.link.fault))
-    syncs = node.link.bank.drives[0].syncs
-    settle(node)
-    assert_stopped(node, "internal error: LinAlgError")
-    assert node.link.bank.drives[0].syncs > syncs  # SYNC goes on
+    assert_stops_and_syncs_go_on(node, "internal error: LinAlgError")
 
 
 def test_a_bus_read_that_fails_unexpectedly_stops_the_arm_and_the_cycles_go_on(node):
@@ -196,11 +201,7 @@ def test_a_bus_read_that_fails_unexpectedly_stops_the_arm_and_the_cycles_go_on(n
         raise RuntimeError("the stack's dispatch broke")
 
     node.link.receive = broken
-    run(node, 5, until=lambda: bool(node.link.fault))
-    syncs = node.link.bank.drives[0].syncs
-    settle(node)
-    assert_stopped(node, "internal error: RuntimeError")
-    assert node.link.bank.drives[0].syncs > syncs  # SYNC goes on
+    assert_stops_and_syncs_go_on(node, "internal error: RuntimeError")
 
 
 def test_the_drives_quick_stop_themselves_when_the_master_goes_silent(node, variant):
