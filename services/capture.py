@@ -1,8 +1,13 @@
 """`ttbot service capture`: frames of every configured camera -> detection -> triangulation -> ball.observation.
 
-In simulation (camera source "sim") each sim.truth is a camera trigger: every camera renders
-the true ball (app/perception/render.py) and the real detector runs on the frame; its capture
-time (`t_capture`, the start of the latency measured to the arm's setpoint) is the trigger's.
+While a ball is tracked, a trigger reads the pair of cameras of its direction of flight (the
+paper's CA/CB for the incoming ball, CC/CD for the return: app/perception/search.py
+`PairOfFlight`), and the others only when that pair sees the ball in fewer than
+`capture.min_cameras` of its frames; while no camera has the ball, every camera is searched.
+In simulation (camera source "sim") each sim.truth is a camera trigger: each camera read renders
+the true ball (app/perception/render.py; a camera not read renders nothing) and the real detector
+runs on the frame; its capture time (`t_capture`, the start of the latency measured to the arm's
+setpoint) is the trigger's.
 A capture that falls behind skips to the newest trigger (`latest_only`, counted as superseded),
 as a camera with a one-frame buffer drops frames: the pipeline never works on old frames.
 Live cameras are read by a timer at their frame rate; `t_capture` is when a frame is handed over.
@@ -11,6 +16,7 @@ Live cameras are read by a timer at their frame rate; `t_capture` is when a fram
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -22,7 +28,7 @@ from app.errors import DeviceError
 from app.perception.camera import Camera
 from app.perception.detect import BallDetector
 from app.perception.render import Renderer
-from app.perception.search import BallInView, LostSearch, PixelTrack
+from app.perception.search import BallInView, LostSearch, PairOfFlight, PixelTrack
 from app.perception.sources import FrameSource, SyntheticSource, open_source
 from app.perception.triangulate import pair_by_time, triangulate
 from services.runtime import Node
@@ -60,9 +66,11 @@ class CaptureNode(Node):
             "missing_frames": 0,
             "search_skipped": 0,
             "out_of_view": 0,
+            "pair_fallbacks": 0,
         }
         self.search = LostSearch(cfg.capture.lost_search_every)
         self.in_view = BallInView(cfg.capture.view_horizon_s, cfg.perception.detector.roi_half_px)
+        self.pair = PairOfFlight(tuple(names), cfg.capture.incoming_cameras, cfg.capture.return_cameras)
         self.check = MeaningCheck(cfg.limits)
         self.render_cpu_s = 0.0  # CPU of the synthetic cameras' rendering [s]
 
@@ -76,15 +84,19 @@ class CaptureNode(Node):
             return []
         if not self._searching():
             return []  # the stand-in renders only frames the detector reads
-        frames = {}
         p = np.array(msg.p) if msg.ball_id else OUT_OF_SIGHT_M  # ball 0: an empty scene
-        rendering = time.thread_time()
-        for name, source in self.sources.items():
-            source.show(msg.t, p, np.array(msg.v))
-            frames[name] = source.read()
-        # the camera stand-in's share, apart from what the robot's own capture costs (ttbot sim's CPU line)
-        self.render_cpu_s += time.thread_time() - rendering
-        return self._observe(msg.t, frames, msg.t)
+        v = np.array(msg.v)
+
+        def rendered(name: str):
+            rendering = time.thread_time()
+            source = self.sources[name]
+            source.show(msg.t, p, v)
+            frame = source.read()
+            # the camera stand-in's share, apart from what the robot's own capture costs (ttbot sim's CPU line)
+            self.render_cpu_s += time.thread_time() - rendering
+            return frame
+
+        return self._observe(msg.t, tuple(self.sources), rendered, msg.t)
 
     def on_tick(self, now: float) -> list[Message]:
         frames = {}
@@ -102,7 +114,7 @@ class CaptureNode(Node):
             return []
         group = groups[0]
         t = float(np.mean([frames[n][0] for n in group]))
-        return self._observe(t, {n: frames[n] for n in group}, time.time())
+        return self._observe(t, tuple(group), frames.__getitem__, time.time())
 
     def _searching(self) -> bool:
         searched = self.search.searched(any(track.last is not None for track in self.pixels.values()))
@@ -110,23 +122,25 @@ class CaptureNode(Node):
             self.count["search_skipped"] += 1
         return searched
 
-    def _observe(self, t: float, frames: dict, t_capture: float) -> list[Message]:
-        seen, pixels = [], []
-        for name, (_, frame) in frames.items():
-            self.count["frames"] += 1
-            predicted, guided = self.pixels[name].predicted(), False
-            if predicted is None:  # this camera lost it: where the others see it, if they do
-                searched, predicted = self.in_view.pixel(self.cameras[name], t)
-                if not searched:
-                    self.count["out_of_view"] += 1
-                    continue
-                guided = predicted is not None
-            det = self.detector.detect(frame, predicted, whole_on_miss=not guided)
-            self.pixels[name].seen(None if det is None else det.px)
-            if det is not None:
-                self.count["detections"] += 1
-                seen.append(name)
-                pixels.append(det.px)
+    def _observe(
+        self, t: float, available: tuple[str, ...], frame_of: Callable[[str], tuple], t_capture: float
+    ) -> list[Message]:
+        """The trigger's observation from the frames of the `available` cameras (frame_of(name): the
+        camera's (time, frame), read only for the cameras searched)."""
+        if self.in_view.recent(t):  # where the ball is is known: its pair of cameras first
+            read = tuple(n for n in self.pair.first() if n in available)
+        else:  # the lost search, or a ball not triangulated lately: every camera
+            self.pair.lost()
+            read = available
+        seen, pixels = self._look(read, t, frame_of)
+        if len(seen) < self.cfg.capture.min_cameras and read != available:
+            rest = tuple(n for n in available if n not in read)  # the pair lost it: the others, where it is
+            self.count["pair_fallbacks"] += 1
+            more, more_px = self._look(rest, t, frame_of)
+            seen, pixels, read = seen + more, pixels + more_px, available
+        for name, track in self.pixels.items():
+            if name not in read:
+                track.seen(None)  # a camera not read has no window to keep
         if len(seen) < self.cfg.capture.min_cameras:
             return []
         point = triangulate([self.cameras[n] for n in seen], pixels, self.cfg.perception.max_residual_px)
@@ -146,8 +160,29 @@ class CaptureNode(Node):
             self.count[meaningless[0]] = self.count.get(meaningless[0], 0) + 1
             return []
         self.in_view.seen(t, p)
+        self.pair.heading(float(self.in_view.v[1]))
         self.count["observations"] += 1
         return [obs]
+
+    def _look(self, names: tuple[str, ...], t: float, frame_of: Callable[[str], tuple]) -> tuple[list, list]:
+        """Search these cameras' frames: (the cameras that see the ball, its pixels there)."""
+        seen, pixels = [], []
+        for name in names:
+            predicted, guided = self.pixels[name].predicted(), False
+            if predicted is None:  # this camera lost it: where the others see it, if they do
+                searched, predicted = self.in_view.pixel(self.cameras[name], t)
+                if not searched:
+                    self.count["out_of_view"] += 1
+                    continue
+                guided = predicted is not None
+            self.count["frames"] += 1
+            det = self.detector.detect(frame_of(name)[1], predicted, whole_on_miss=not guided)
+            self.pixels[name].seen(None if det is None else det.px)
+            if det is not None:
+                self.count["detections"] += 1
+                seen.append(name)
+                pixels.append(det.px)
+        return seen, pixels
 
     def counters(self) -> dict[str, int]:
         return {**self.count, "render_cpu_ms": int(1000 * self.render_cpu_s)}

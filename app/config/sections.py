@@ -103,6 +103,8 @@ class CaptureConfig:
     min_cameras: int = param(ge=2, le=16)  # a ball seen by fewer is not triangulated
     lost_search_every: int = param(ge=1, le=10)  # no camera has the ball: full-frame search on every Nth trigger
     view_horizon_s: float = param(ge=0.0, le=1.0)  # a camera that lost the ball looks where others see it [s]
+    incoming_cameras: tuple[str, ...]  # read first while the ball flies towards the robot (empty: all)
+    return_cameras: tuple[str, ...]  # read first while it flies away, after the robot's hit (empty: all)
 
 
 @dataclass(frozen=True)
@@ -174,6 +176,19 @@ class Config:
             raise SchemaError(
                 "capture.min_cameras", f"at most the {len(self.capture.cameras)} cameras", self.capture.min_cameras
             )
+        for key in ("incoming_cameras", "return_cameras"):
+            pair = getattr(self.capture, key)
+            outside = [c for c in pair if c not in self.capture.cameras]
+            if outside:
+                raise SchemaError(
+                    f"capture.{key}", f"names of capture.cameras ({', '.join(self.capture.cameras)})", outside
+                )
+            if pair and len(set(pair)) < self.capture.min_cameras:
+                raise SchemaError(
+                    f"capture.{key}",
+                    f"empty or at least capture.min_cameras ({self.capture.min_cameras}) cameras",
+                    pair,
+                )
         live = [c for c in self.capture.cameras if self.cameras[c].source != "sim"]
         if self.sim.time_scale != 1.0 and (live or not self.can.simulated):
             hardware = f"the live cameras {', '.join(live)}" if live else "real drives (can.simulated false)"

@@ -68,10 +68,14 @@ class BallInView:
             self.v = np.zeros(3)
         self.t, self.p = t, p
 
+    def recent(self, t: float) -> bool:
+        """Whether the ball was triangulated at most the horizon before t [s] (its place is known)."""
+        return self.t is not None and 0.0 <= t - self.t <= self.horizon_s
+
     def pixel(self, camera: Camera, t: float) -> tuple[bool, np.ndarray | None]:
         """(searched, where to look first) for `camera` at time t [s]: (True, None) with no guide
         (a full-frame search), (False, None) for a ball out of its view."""
-        if self.t is None or not 0.0 <= t - self.t <= self.horizon_s:
+        if not self.recent(t):
             return True, None
         p = self.p + self.v * (t - self.t)
         if camera.depth(p)[0] <= 0.0:
@@ -82,3 +86,39 @@ class BallInView:
         if not (-m <= px[0] <= w + m and -m <= px[1] <= h + m):
             return False, None
         return True, px
+
+
+HEADING_MIN_SPEED_MPS = 0.5  # a ball in play crosses the table at 3-15 m/s; slower along y, its heading is kept
+
+
+class PairOfFlight:
+    """Which cameras a trigger reads first while a ball is tracked (paper, section 5: CA and CB
+    detect the trajectories of the ball from the opponent to the robot, CC and CD those of the
+    ball returned by the robot): the incoming pair while the ball flies towards the robot (v_y < 0),
+    the return pair while it flies away. An empty pair is every camera. The others are read only
+    when the pair sees the ball in too few of its frames (the capture's fallback); while no camera
+    has the ball, the lost search reads every camera. A lost ball's next flight is taken as incoming
+    until its velocity says otherwise (the next ball is the opponent's)."""
+
+    def __init__(self, cameras: tuple[str, ...], incoming: tuple[str, ...], returning: tuple[str, ...]) -> None:
+        self.cameras = tuple(cameras)
+        self.incoming = tuple(incoming) or self.cameras
+        self.returning = tuple(returning) or self.cameras
+        self.towards_robot = True
+
+    def heading(self, v_y: float) -> None:
+        """The ball's velocity along the table [m/s] from its last two triangulations."""
+        if v_y < -HEADING_MIN_SPEED_MPS:
+            self.towards_robot = True
+        elif v_y > HEADING_MIN_SPEED_MPS:
+            self.towards_robot = False
+
+    def lost(self) -> None:
+        self.towards_robot = True
+
+    def first(self) -> tuple[str, ...]:
+        return self.incoming if self.towards_robot else self.returning
+
+    def others(self) -> tuple[str, ...]:
+        first = self.first()
+        return tuple(c for c in self.cameras if c not in first)

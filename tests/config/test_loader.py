@@ -129,3 +129,11 @@ def test_only_a_simulation_may_run_slowed():
         load_config([], ["sim.time_scale=0.5", "can.simulated=false"])
     with pytest.raises(ConfigError, match=r"sim\.time_scale"):
         load_config([], ["sim.time_scale=1.5"])
+
+
+def test_the_capture_pairs_are_capture_cameras_enough_for_a_point_or_empty():
+    assert load_config([], ["capture.incoming_cameras=[]"]).capture.incoming_cameras == ()
+    with pytest.raises(ConfigError, match=r"capture\.incoming_cameras: expected names of capture\.cameras"):
+        load_config([], ['capture.incoming_cameras=["ca", "ce"]'])
+    with pytest.raises(ConfigError, match=r"capture\.return_cameras: expected empty or at least capture\.min_cameras"):
+        load_config([], ['capture.return_cameras=["cc"]'])

@@ -7,7 +7,7 @@ import pytest
 
 from app.config.loader import config_dir
 from app.perception.camera import Camera
-from app.perception.search import BallInView
+from app.perception.search import BallInView, PairOfFlight
 
 
 @pytest.fixture
@@ -36,3 +36,24 @@ def test_a_ball_out_of_the_cameras_view_is_not_searched(ca, p):
     view = BallInView(horizon_s=0.02, margin_px=40)
     view.seen(1.0, np.array(p))
     assert view.pixel(ca, 1.0) == (False, None)
+
+
+def test_the_pair_of_the_balls_heading_is_read_first_and_a_lost_ball_is_taken_as_incoming():
+    pair = PairOfFlight(("ca", "cb", "cc", "cd"), ("ca", "cb"), ("cc", "cd"))
+    assert pair.first() == ("ca", "cb") and pair.others() == ("cc", "cd")  # before any ball: incoming
+    pair.heading(6.0)  # the robot's return flies away
+    assert pair.first() == ("cc", "cd") and pair.others() == ("ca", "cb")
+    pair.heading(-0.3)  # too slow along the table to say: the heading is kept
+    assert pair.first() == ("cc", "cd")
+    pair.heading(-4.0)  # the opponent's return
+    assert pair.first() == ("ca", "cb")
+    pair.heading(5.0)
+    pair.lost()
+    assert pair.first() == ("ca", "cb")
+
+
+def test_an_empty_pair_is_every_camera():
+    pair = PairOfFlight(("ca", "cb", "cc", "cd"), (), ("cc", "cd"))
+    assert pair.first() == ("ca", "cb", "cc", "cd") and pair.others() == ()
+    pair.heading(5.0)
+    assert pair.first() == ("cc", "cd")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from app.bus.messages import BallObservation, SimTruth
@@ -37,11 +38,13 @@ def test_a_lost_ball_is_searched_every_nth_trigger_and_a_tracked_one_at_every_tr
 LOW_NEAR = (0.3, -1.75, 0.2)  # [m]: seen by CC and CD only
 
 
-def flight(node: CaptureNode, start: tuple[float, float, float], v: tuple[float, float, float], n: int) -> list:
-    """n triggers of a ball flying from `start` at v [m/s]; each trigger's messages."""
+def flight(
+    node: CaptureNode, start: tuple[float, float, float], v: tuple[float, float, float], n: int, t0: float = 100.0
+) -> list:
+    """n triggers of a ball flying from `start` at v [m/s] from t0 [s]; each trigger's messages."""
     out = []
     for k in range(n):
-        t = 100.0 + k * PERIOD
+        t = t0 + k * PERIOD
         p = tuple(s + vi * k * PERIOD for s, vi in zip(start, v, strict=True))
         out.append(node.on_message(SimTruth(t=t, ball_id=7, p=p, v=v, w=(0.0,) * 3), 0.0))
     return out
@@ -70,3 +73,50 @@ def test_a_camera_that_lost_the_ball_finds_it_again_where_the_others_see_it(cfg)
     out = flight(node, (0.3, -0.6 - 6 * 2.0 * PERIOD, 0.4), (0.0, -2.0, 0.0), 1)
     assert out[0] and "ca" in out[0][0].cameras  # found in the window where the ball was expected
     assert node.pixels["ca"].last is not None
+
+
+def rendered_by_camera(node: CaptureNode) -> dict[str, int]:
+    """Count each synthetic camera's renderings from now on."""
+    counts = dict.fromkeys(node.sources, 0)
+    for name, source in node.sources.items():
+
+        def show(*args, name=name, show=source.show):
+            counts[name] += 1
+            return show(*args)
+
+        source.show = show
+    return counts
+
+
+@pytest.mark.parametrize(
+    ("start", "v", "pair", "renders"),
+    [
+        ((0.3, 0.8, 0.5), (0.0, -5.0, 0.0), ("ca", "cb"), {"ca": 13, "cb": 13, "cc": 1, "cd": 1}),
+        ((0.3, -0.9, 0.4), (0.0, 5.0, 0.0), ("cc", "cd"), {"ca": 2, "cb": 2, "cc": 12, "cd": 12}),
+    ],
+    ids=["incoming", "return"],
+)
+def test_a_tracked_ball_is_read_and_rendered_by_the_pair_of_its_heading_only(cfg, start, v, pair, renders):
+    """The lost search (every camera) finds the ball at the second trigger; the next reads the
+    incoming pair (no heading yet: taken as incoming), and from then on its heading's pair only."""
+    node = CaptureNode(cfg)
+    rendered = rendered_by_camera(node)
+    out = flight(node, start, v, 14)
+    assert not out[0] and all(out[1:])
+    assert set(out[1][0].cameras) == {"ca", "cb", "cc", "cd"}
+    assert out[2][0].cameras == ("ca", "cb")
+    assert all(o[0].cameras == pair for o in out[3:])
+    assert rendered == renders  # a camera not read renders nothing
+    assert node.count["pair_fallbacks"] == 0
+    every = CaptureNode(replace(cfg, capture=replace(cfg.capture, incoming_cameras=(), return_cameras=())))
+    assert all(set(o[0].cameras) == {"ca", "cb", "cc", "cd"} for o in flight(every, start, v, 14)[1:])
+
+
+def test_a_pair_that_loses_the_ball_is_helped_by_the_others_in_the_same_trigger(cfg):
+    node = CaptureNode(cfg)
+    flight(node, (0.3, 0.8, 0.5), (0.0, -5.0, 0.0), 8)
+    assert node.pair.first() == ("ca", "cb")
+    node.sources["cb"].show = lambda t, p, v, show=node.sources["cb"].show: show(t, np.array([0.0, 0.0, -10.0]), v)
+    out = flight(node, (0.3, 0.8 - 8 * 5.0 * PERIOD, 0.5), (0.0, -5.0, 0.0), 4, 100.0 + 8 * PERIOD)  # CB: no ball
+    assert all(o and set(o[0].cameras) == {"ca", "cc", "cd"} for o in out)
+    assert node.count["pair_fallbacks"] == 4
