@@ -392,6 +392,25 @@ class Subscriber:
                 out.append(msg)
         return out
 
+    def newest(self, now: float | None = None, limit: int | None = None) -> tuple[list[Message], int]:
+        """The newest valid message of each topic waiting now (at most limit frames read), and how
+        many older ones were passed over: those are never decoded (each would be superseded by the
+        newer one anyway; decoding and checking an arm state costs more than receiving it). A newest
+        message that fails to decode is dropped and counted, and the one before it taken instead."""
+        by_topic: dict[bytes, list[list[bytes]]] = {}
+        for frames in waiting(self.socket, limit):
+            by_topic.setdefault(frames[0], []).append(frames)
+        out: list[Message] = []
+        passed_over = 0
+        for batch in by_topic.values():
+            for i in range(len(batch) - 1, -1, -1):
+                msg = self.decoder.decode(batch[i], now)
+                if msg is not None and msg.topic in self.topics:
+                    out.append(msg)
+                    passed_over += i
+                    break
+        return out, passed_over
+
     def latest(self) -> dict[str, Message]:
         """Drain the socket, keeping only the newest message of each topic (freshness)."""
         return {msg.topic: msg for msg in self.receive()}

@@ -189,6 +189,28 @@ def test_a_burst_of_latest_only_messages_is_handled_newest_only_and_the_rest_cou
         assert node.seen == [frames[-1].ball_id] and service.superseded - before == 4
 
 
+def test_of_a_latest_only_burst_only_the_newest_valid_message_is_decoded(bus_cfg):
+    """A malformed newest message is dropped and counted, the one before it is handled, and the
+    older ones are passed over undecoded (counted as superseded)."""
+
+    class Newest(Recording):
+        latest_only = frozenset({"sim.truth"})
+
+    node = Newest()
+    with fed_by_sim(bus_cfg, node, lambda s: s._on_sub(s.subs[0])) as (service, pub, t0):
+        frames = [truth(t0 + 0.005 * k, k + 1) for k in range(1, 6)]
+        decoder = service.subs[0].decoder
+        decoded, dropped = decoder.decoded, sum(decoder.dropped.values())
+        for msg in frames:
+            pub.publish(msg)
+        pub.socket.send_multipart([b"sim.truth", b"\xc1 not msgpack"])
+        time.sleep(0.2)
+        service._on_sub(service.subs[0])
+        assert node.seen == [frames[-1].ball_id]
+        assert decoder.decoded - decoded == 1 and sum(decoder.dropped.values()) - dropped == 1
+        assert service.superseded == 4
+
+
 def test_inputs_read_at_tick_are_all_handled_in_order_just_before_the_tick_not_at_arrival(bus_cfg):
     """The physics stub's racket track takes every arm state, in a batch before each frame: a
     burst that arrived between two ticks is handled whole, in order, then the tick; none is
