@@ -305,9 +305,8 @@ class Service:
         self.requests.setsockopt(zmq.LINGER, 0)
         self.requests.setsockopt(zmq.RECONNECT_IVL, RECONNECT_IVL_MS)
         self.request_watch = HandshakeWatch(self.requests, lambda a: self.security.connect(self.requests, a))
-        self.loop.on_readable(self.request_watch.monitor, self.request_watch.on_event)
         self.security.connect(self.requests, endpoint(self.cfg.bus.plan_endpoint, self.cfg.bus))
-        self.loop.on_readable(self.requests, self._on_reply)
+        self.loop.on_readable(self.requests, self._on_reply, sent_elsewhere=True)  # requests go out from any handler
 
     def serve_requests(self) -> None:
         """The strategy engine's side: a ROUTER answering each request to its sender."""
@@ -316,7 +315,7 @@ class Service:
         self.claims.append(
             self.security.serve(self.replies, endpoint(self.cfg.bus.plan_endpoint, self.cfg.bus), "plan")
         )
-        self.loop.on_readable(self.replies, self._on_request)
+        self.loop.on_readable(self.replies, self._on_request, sent_elsewhere=True)
 
     def _handle(self, what: str, call: Callable[[], list[Message]]) -> None:
         try:
@@ -536,6 +535,15 @@ class Service:
         for msg in out:
             self._send(msg)
 
+    def _watch_handshakes(self) -> None:
+        """The monitors' handshake failures, and the endpoints due to be connected again. Read on
+        this timer, not by the poller: each socket in the poll costs every wake-up of the loop two
+        more system calls, for events that come seldom and are acted on HANDSHAKE_RETRY_S later."""
+        for watch in self.watches():
+            watch.on_event()
+            watch.retry()
+        self.loop.recheck()  # a connect may have taken a socket's news of a message (services/transport.py Loop)
+
     def watches(self) -> list[HandshakeWatch]:
         return [w for w in [s.watch for s in self.subs] + [self.request_watch] if w is not None]
 
@@ -548,9 +556,7 @@ class Service:
             handler = self._on_raw if self.node.raw else self._on_sub
             if not drained and sub not in at_tick:
                 self.loop.on_readable(sub.socket, lambda s=sub, h=handler: h(s))
-            if sub.watch is not None:
-                self.loop.on_readable(sub.watch.monitor, sub.watch.on_event)
-        self.loop.every(HANDSHAKE_RETRY_S / 2, lambda: [w.retry() for w in self.watches()])
+        self.loop.every(HANDSHAKE_RETRY_S / 2, self._watch_handshakes)
         if self.node.tick_period_s:
             self.loop.every(
                 self.clock.wall_period(self.node.tick_period_s),

@@ -26,6 +26,7 @@ import fcntl
 import logging
 import math
 import os
+import select
 import signal
 import socket
 import tempfile
@@ -422,23 +423,35 @@ class Subscriber:
 
 
 class Loop:
-    """One zmq.Poller loop per process, woken at once by SIGTERM/SIGINT (stop) and SIGHUP (reload).
+    """One poll loop per process, woken at once by SIGTERM/SIGINT (stop) and SIGHUP (reload).
 
-    Signals are turned into bytes on a socketpair (signal.set_wakeup_fd) that the poller
-    watches beside the ZeroMQ sockets, so a stop never waits for a poll timeout. Handlers and
-    timers are plain callables; `stop()` may be called from another thread.
-    """
+    Signals are turned into bytes on a socketpair (signal.set_wakeup_fd) that the poll watches
+    beside the ZeroMQ sockets, so a stop never waits for a poll timeout. Handlers and timers are
+    plain callables; `stop()` may be called from another thread.
+
+    The poll is one `poll(2)` over the ZeroMQ sockets' file descriptors (ZMQ_FD), not zmq_poll:
+    zmq_poll asks every socket for its events twice per wake-up, two system calls each, and a
+    wake-up of a loop is most of what a message costs here (docs/realtime.md). ZMQ_FD only says
+    that a socket's events may have changed, and a send, a receive or a connect on the socket
+    can take that news without delivering it, so the events (ZMQ_EVENTS) are looked at: of a
+    socket whose descriptor is readable; of a socket after its handler ran (a handler that stopped
+    at its batch limit leaves messages no descriptor announces again); of the sockets registered
+    `sent_elsewhere` (written by other handlers and timers) before every wait; and of every
+    socket after `recheck()` (a reconnect)."""
 
     def __init__(self, handle_signals: bool = True) -> None:
-        self.poller = zmq.Poller()
+        self._poll = select.poll()
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
-        self.poller.register(self._wake_r, zmq.POLLIN)
-        self._timer_fd = open_timer()  # wakes the poller at a timer's due time (services/timerfd.py)
+        self._poll.register(self._wake_r.fileno(), select.POLLIN)
+        self._timer_fd = open_timer()  # wakes the poll at a timer's due time (services/timerfd.py)
         if self._timer_fd is not None:
-            self.poller.register(self._timer_fd.fd, zmq.POLLIN)
-        self._handlers: dict[Any, Callable[[], None]] = {}
+            self._poll.register(self._timer_fd.fd, select.POLLIN)
+        self._sockets: dict[int, zmq.Socket] = {}  # ZMQ_FD -> its socket
+        self._handlers: dict[zmq.Socket, Callable[[], None]] = {}
+        self._sent_elsewhere: list[zmq.Socket] = []
+        self._recheck: set[zmq.Socket] = set()  # sockets whose events are looked at before the next wait
         self._timers: list[list[Any]] = []  # [next_due, period_s, callback]
         self.late_s = 0.0  # of the timer callback running: how long after its slot it was called [s]
         self.stopping = False
@@ -456,9 +469,19 @@ class Loop:
         else:
             self.stopping = True
 
-    def on_readable(self, sock: zmq.Socket, handler: Callable[[], None]) -> None:
-        self.poller.register(sock, zmq.POLLIN)
+    def on_readable(self, sock: zmq.Socket, handler: Callable[[], None], sent_elsewhere: bool = False) -> None:
+        """Call handler when sock has a message; sent_elsewhere: other handlers or timers send on it."""
+        fd = sock.get(zmq.FD)
+        self._sockets[fd] = sock
+        self._poll.register(fd, select.POLLIN)
         self._handlers[sock] = handler
+        self._recheck.add(sock)  # messages may wait already
+        if sent_elsewhere:
+            self._sent_elsewhere.append(sock)
+
+    def recheck(self) -> None:
+        """Look at every socket's events before the next wait (after a connect or disconnect)."""
+        self._recheck.update(self._handlers)
 
     def every(self, period_s: float, callback: Callable[[], None]) -> None:
         """Call `callback` every period_s [s], on a fixed grid: a late call does not move the
@@ -474,30 +497,47 @@ class Loop:
         with contextlib.suppress(OSError):
             self._wake_w.send(b"\0")
 
+    def _ready_now(self) -> list[zmq.Socket]:
+        """The sockets to look at whose events say a message waits."""
+        look = self._recheck.union(self._sent_elsewhere)
+        self._recheck = set()
+        return [sock for sock in look if sock.get(zmq.EVENTS) & _POLLIN]
+
+    def _wait(self, wait_ms: float) -> list[tuple[int, int]]:
+        """poll(2) until the due time (wait_ms from now), a descriptor or a signal wakes it."""
+        timer_fd = self._timer_fd
+        if wait_ms <= 0.0:
+            return self._poll.poll(0)
+        if timer_fd is not None:
+            timer_fd.arm(time.monotonic() + wait_ms / 1000.0)  # one wake-up at the due time
+            return self._poll.poll(math.ceil(wait_ms) + 1)  # the timeout only backs the timerfd up
+        if wait_ms < 1.0:
+            # poll waits whole milliseconds: the last fraction is slept, not spun with poll(0)
+            time.sleep(wait_ms / 1000.0)
+            return self._poll.poll(0)
+        return self._poll.poll(int(wait_ms))
+
     def run(self, on_reload: Callable[[], None] | None = None) -> None:
         """Poll until stopped; handlers run when their socket is readable, timers when due."""
         while not self.stopping:
             now = time.monotonic()
             due = min((t[0] for t in self._timers), default=now + 1.0)
-            wait_ms = (due - now) * 1000.0
-            timer_fd = self._timer_fd
-            if timer_fd is not None:
-                timer_fd.arm(due)  # one wake-up at the due time; the poll's own timeout only backs it up
-                ready = dict(self.poller.poll(max(0, math.ceil(wait_ms)) + 1))
-                if timer_fd.fd in ready:
-                    timer_fd.clear()
-            else:
-                if 0.0 < wait_ms < 1.0:
-                    # zmq polls in whole milliseconds: the last fraction is slept, not spun with poll(0)
-                    time.sleep(wait_ms / 1000.0)
-                    wait_ms = 0.0
-                ready = dict(self.poller.poll(int(max(0.0, wait_ms))))
-            if self._wake_r in ready:
-                with contextlib.suppress(BlockingIOError):
-                    self._wake_r.recv(4096)
-            for sock, handler in self._handlers.items():
-                if sock in ready and not self.stopping:
-                    handler()
+            ready = self._ready_now()
+            events = self._wait(0.0 if ready else (due - now) * 1000.0)
+            for fd, _ in events:
+                sock = self._sockets.get(fd)
+                if sock is None:
+                    if fd == self._wake_r.fileno():
+                        with contextlib.suppress(BlockingIOError):
+                            self._wake_r.recv(4096)
+                    elif self._timer_fd is not None and fd == self._timer_fd.fd:
+                        self._timer_fd.clear()
+                elif sock not in ready and sock.get(zmq.EVENTS) & _POLLIN:
+                    ready.append(sock)
+            for sock in ready:
+                if not self.stopping:
+                    self._handlers[sock]()
+                    self._recheck.add(sock)  # what its batch limit left, or news its own sends took
             now = time.monotonic()
             for timer in self._timers:
                 if timer[0] <= now and not self.stopping:

@@ -147,6 +147,95 @@ def test_loop_runs_handlers_and_timers_and_stops_from_another_thread(ctx, tmp_pa
     assert got
 
 
+def test_what_a_handler_left_waiting_is_handled_without_a_new_arrival(ctx, tmp_path):
+    """The loop polls the sockets' descriptors, which announce news, not messages: a handler that
+    took one message of ten (its batch limit) is called again for the rest, though nothing new
+    arrives."""
+    pub = Publisher(ctx, f"ipc://{tmp_path}/left.pub", "svc", sndhwm=100)
+    sub = Subscriber(ctx, [pub.address], ["ball.observation"], rcvhwm=100)
+    got = receive_until_joined(pub, sub)
+    for k in range(10):
+        pub.publish(replace(OBS, t=2.0 + k))
+    time.sleep(0.2)  # all ten wait before the loop runs
+    loop = Loop(handle_signals=False)
+
+    def one() -> None:
+        got.extend(sub.receive(limit=1))
+        if len(got) == 10:
+            loop.stop()
+
+    loop.on_readable(sub.socket, one)
+    guard = threading.Timer(5.0, loop.stop)
+    guard.start()
+    loop.run()
+    guard.cancel()
+    loop.close()
+    pub.close()
+    sub.close()
+    assert [m.t for m in got] == [2.0 + k for k in range(10)]
+
+
+def receive_until_joined(pub: Publisher, sub: Subscriber) -> list:
+    """Publish until the subscription has joined; drain what came (an empty list to fill)."""
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        pub.publish(OBS)
+        if sub.socket.poll(50):
+            break
+    time.sleep(0.05)
+    sub.receive()
+    return []
+
+
+def test_replies_on_a_socket_other_callbacks_send_on_are_all_handled(ctx, tmp_path):
+    """A DEALER's requests go out from a timer. A send can take the socket's news of a reply that
+    came while the callback ran without delivering it (its descriptor then says nothing, and no
+    later reply says anything either), so such a socket's events are looked at before every
+    wait: of 20 requests sent in pairs 20 ms apart, every reply is handled at once."""
+    router = ctx.socket(zmq.ROUTER)
+    router.bind(f"ipc://{tmp_path}/plan.rep")
+    dealer = ctx.socket(zmq.DEALER)
+    dealer.connect(f"ipc://{tmp_path}/plan.rep")
+    stop = threading.Event()
+
+    def echo() -> None:
+        while not stop.is_set():
+            if router.poll(20):
+                router.send_multipart(router.recv_multipart())
+
+    server = threading.Thread(target=echo)
+    server.start()
+    loop = Loop(handle_signals=False)
+    sent, waited = [0], []
+
+    def on_reply() -> None:
+        for frames in transport.waiting(dealer):
+            waited.append(time.monotonic() - float(frames[0]))
+        if len(waited) == 20:
+            loop.stop()
+
+    def request_pair() -> None:
+        if sent[0] < 20:
+            dealer.send(repr(time.monotonic()).encode())
+            time.sleep(0.02)  # its reply comes meanwhile
+            dealer.send(repr(time.monotonic()).encode())
+            sent[0] += 2
+
+    loop.on_readable(dealer, on_reply, sent_elsewhere=True)
+    loop.every(0.05, request_pair)
+    guard = threading.Timer(5.0, loop.stop)
+    guard.start()
+    loop.run()
+    guard.cancel()
+    loop.close()
+    stop.set()
+    server.join()
+    dealer.close(linger=0)
+    router.close(linger=0)
+    assert len(waited) == 20
+    assert max(waited) < 0.2
+
+
 def test_a_stop_from_another_thread_after_the_loop_closed_is_harmless():
     """The loop may see `stopping` and close before the other thread's wake-up byte is sent."""
     loop = Loop(handle_signals=False)
@@ -180,9 +269,9 @@ def test_a_timer_keeps_its_grid_skips_what_a_stall_missed_and_says_how_late_each
 
 
 class CountingPoller:
-    """The loop's zmq.Poller, counting its polls."""
+    """The loop's poll object, counting its polls."""
 
-    def __init__(self, poller: zmq.Poller) -> None:
+    def __init__(self, poller) -> None:
         self.poller, self.polls = poller, 0
 
     def register(self, *args) -> None:
@@ -201,7 +290,7 @@ def test_a_timer_tick_is_one_wake_up_of_the_loop_and_never_early(monkeypatch, ti
         monkeypatch.setattr(transport, "open_timer", lambda: None)
     loop = Loop(handle_signals=False)
     assert (loop._timer_fd is not None) == timer_fd
-    loop.poller = CountingPoller(loop.poller)
+    loop._poll = CountingPoller(loop._poll)
     sleeps = []
     real_sleep = time.sleep
     monkeypatch.setattr(transport.time, "sleep", lambda s: (sleeps.append(s), real_sleep(s)))
@@ -217,9 +306,9 @@ def test_a_timer_tick_is_one_wake_up_of_the_loop_and_never_early(monkeypatch, ti
     loop.close()
     assert min(lates) >= 0.0  # never before its slot
     if timer_fd:
-        assert not sleeps and loop.poller.polls <= 110  # one poll a tick (and a few spare)
+        assert not sleeps and loop._poll.polls <= 110  # one poll a tick (and a few spare)
     else:
-        assert len(sleeps) >= 50 and loop.poller.polls >= 150
+        assert len(sleeps) >= 50 and loop._poll.polls >= 150
 
 
 SERVICE = textwrap.dedent(
