@@ -165,14 +165,19 @@ def test_what_a_handler_left_waiting_is_handled_without_a_new_arrival(ctx, tmp_p
             loop.stop()
 
     loop.on_readable(sub.socket, one)
-    guard = threading.Timer(5.0, loop.stop)
+    run_at_most(loop, 5.0)
+    pub.close()
+    sub.close()
+    assert [m.t for m in got] == [2.0 + k for k in range(10)]
+
+
+def run_at_most(loop: Loop, seconds: float) -> None:
+    """Run the loop until it stops itself or for `seconds`, then close it."""
+    guard = threading.Timer(seconds, loop.stop)
     guard.start()
     loop.run()
     guard.cancel()
     loop.close()
-    pub.close()
-    sub.close()
-    assert [m.t for m in got] == [2.0 + k for k in range(10)]
 
 
 def receive_until_joined(pub: Publisher, sub: Subscriber) -> list:
@@ -223,11 +228,7 @@ def test_replies_on_a_socket_other_callbacks_send_on_are_all_handled(ctx, tmp_pa
 
     loop.on_readable(dealer, on_reply, sent_elsewhere=True)
     loop.every(0.05, request_pair)
-    guard = threading.Timer(5.0, loop.stop)
-    guard.start()
-    loop.run()
-    guard.cancel()
-    loop.close()
+    run_at_most(loop, 5.0)
     stop.set()
     server.join()
     dealer.close(linger=0)
