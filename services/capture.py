@@ -129,15 +129,15 @@ class CaptureNode(Node):
         camera's (time, frame), read only for the cameras searched)."""
         if self.in_view.recent(t):  # where the ball is is known: its pair of cameras first
             read = tuple(n for n in self.pair.first() if n in available)
+            rest = tuple(n for n in self.pair.others() if n in available)
         else:  # the lost search, or a ball not triangulated lately: every camera
             self.pair.lost()
-            read = available
+            read, rest = available, ()
         seen, pixels = self._look(read, t, frame_of)
-        if len(seen) < self.cfg.capture.min_cameras and read != available:
-            rest = tuple(n for n in available if n not in read)  # the pair lost it: the others, where it is
+        if len(seen) < self.cfg.capture.min_cameras and rest:  # the pair lost it: the others, where it is
             self.count["pair_fallbacks"] += 1
             more, more_px = self._look(rest, t, frame_of)
-            seen, pixels, read = seen + more, pixels + more_px, available
+            seen, pixels, read = seen + more, pixels + more_px, read + rest
         for name, track in self.pixels.items():
             if name not in read:
                 track.seen(None)  # a camera not read has no window to keep

@@ -410,10 +410,8 @@ class Service:
         if sub.topics <= fresh:  # only the newest of each topic matters: the older are not even decoded
             msgs, passed_over = sub.newest(self.now(), MAX_BATCH)
             self.superseded += passed_over
-            for msg in msgs:
-                self._handle(msg.topic, lambda m=msg: self.node.on_message(m, self.now()))
-            return
-        msgs = sub.receive(self.now(), MAX_BATCH)
+        else:
+            msgs = sub.receive(self.now(), MAX_BATCH)
         if fresh:  # freshness: of these topics only the newest of a batch is handled; the rest are counted
             newest = {m.topic: i for i, m in enumerate(msgs) if m.topic in fresh}
             self.superseded += sum(1 for i, m in enumerate(msgs) if m.topic in fresh and newest[m.topic] != i)

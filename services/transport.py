@@ -503,13 +503,14 @@ class Loop:
         self._recheck = set()
         return [sock for sock in look if sock.get(zmq.EVENTS) & _POLLIN]
 
-    def _wait(self, wait_ms: float) -> list[tuple[int, int]]:
-        """poll(2) until the due time (wait_ms from now), a descriptor or a signal wakes it."""
+    def _wait(self, due: float, now: float) -> list[tuple[int, int]]:
+        """poll(2) until the due time [monotonic s], a descriptor or a signal wakes it."""
         timer_fd = self._timer_fd
+        wait_ms = (due - now) * 1000.0
         if wait_ms <= 0.0:
             return self._poll.poll(0)
         if timer_fd is not None:
-            timer_fd.arm(time.monotonic() + wait_ms / 1000.0)  # one wake-up at the due time
+            timer_fd.arm(due)  # one wake-up at the due time
             return self._poll.poll(math.ceil(wait_ms) + 1)  # the timeout only backs the timerfd up
         if wait_ms < 1.0:
             # poll waits whole milliseconds: the last fraction is slept, not spun with poll(0)
@@ -523,7 +524,7 @@ class Loop:
             now = time.monotonic()
             due = min((t[0] for t in self._timers), default=now + 1.0)
             ready = self._ready_now()
-            events = self._wait(0.0 if ready else (due - now) * 1000.0)
+            events = self._wait(now if ready else due, now)
             for fd, _ in events:
                 sock = self._sockets.get(fd)
                 if sock is None:
