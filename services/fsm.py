@@ -24,7 +24,7 @@ class FsmNode(Node):
         self.tick_period_s = cfg.fsm.tick_period_s
 
     latest_only = frozenset({"ball.prediction", "arm.state"})
-    read_at_tick = frozenset({"arm.state"})  # 250 Hz; the machine needs the newest at its 100 Hz tick
+    read_at_tick = frozenset({"arm.state"})  # 250 Hz; the machine needs the newest at its tick
 
     def inputs(self) -> dict[str, tuple[str, ...]]:
         return {"tracker": ("ball.prediction",), "arm": ("arm.state",)}

@@ -245,7 +245,9 @@ class RobotFsm:
             self._fire("hit_done", now, "hit time passed: follow-through and recovery")
         elif self.state == "recovery" and (self.trajectory is None or now >= self.trajectory.t_end):
             self._fire("rested", now, "back in the waiting posture")
-        if now - self.leased >= c.lease_period_s:
+        # ticks come late by a part of their period on a loaded host: a lease due within half a tick
+        # is renewed at this tick (without the margin a 20 ms lease went out every 30-40 ms)
+        if now - self.leased >= c.lease_period_s - 0.5 * c.tick_period_s:
             self.leased = now
             self._out.append(ArmLease(t=now, state=self.state, t_capture=self._capture))
         return self._flush()

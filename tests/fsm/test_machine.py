@@ -238,10 +238,15 @@ def test_a_second_ball_does_not_disturb_the_one_being_played(cfg, fsm):
     assert fsm.counters["other_ball"] == 1 and fsm.ball.ball_id == 1
 
 
-def test_the_fsm_renews_the_arms_lease_at_its_period_from_the_end_of_each_tick(cfg, fsm):
-    leases = [m for k in range(50) for m in fsm.tick(T0 + k * 0.004) if isinstance(m, ArmLease)]
-    assert len(leases) == pytest.approx(50 * 0.004 / cfg.fsm.lease_period_s, abs=1)
-    assert all(lease.state == "waiting" for lease in leases)
+@pytest.mark.parametrize("tick_s", [0.02, 0.01, 0.005])
+def test_the_fsm_renews_the_arms_lease_at_its_period_though_its_ticks_come_late(cfg, arm, tick_s):
+    fsm = RobotFsm(replace(cfg.fsm, tick_period_s=tick_s), arm, "cooperative", 0.02, cfg.servo_correction)
+    late = np.random.default_rng(0).uniform(0.0, 0.3 * tick_s, 200)  # each tick up to 30 % of a period late
+    times = [T0 + k * tick_s + d for k, d in enumerate(late)]
+    leases = [m.t for t in times for m in fsm.tick(t) if isinstance(m, ArmLease)]
+    period = max(cfg.fsm.lease_period_s, tick_s)
+    assert len(leases) == pytest.approx((times[-1] - times[0]) / period, abs=2)
+    assert max(np.diff(leases)) < period + tick_s  # a lease is never a tick late
 
 
 def test_without_arm_states_the_fsm_goes_to_fault_and_does_not_play(cfg, bare, arm):

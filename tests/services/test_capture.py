@@ -38,6 +38,12 @@ def test_a_lost_ball_is_searched_every_nth_trigger_and_a_tracked_one_at_every_tr
 LOW_NEAR = (0.3, -1.75, 0.2)  # [m]: seen by CC and CD only
 
 
+def searching_every_second(cfg, **capture) -> CaptureNode:
+    """The capture with its lost search on every second trigger (the counts of the tests below
+    are for that; the search's own rate is the test above's)."""
+    return CaptureNode(replace(cfg, capture=replace(cfg.capture, lost_search_every=2, **capture)))
+
+
 def flight(
     node: CaptureNode, start: tuple[float, float, float], v: tuple[float, float, float], n: int, t0: float = 100.0
 ) -> list:
@@ -53,13 +59,13 @@ def flight(
 def test_a_camera_the_ball_is_out_of_is_not_searched_while_the_others_track_it(cfg):
     """Low over the robot's end of the table only CC/CD see the ball (CA/CB's pixels are 100 px and
     more off their frames): CA/CB got a full-frame search at every trigger."""
-    node = CaptureNode(cfg)
+    node = searching_every_second(cfg)
     out = flight(node, LOW_NEAR, (0.0, -1.0, 0.0), 20)
     assert all(out[3:])  # observed at every trigger once found
     seen = {n for o in out for m in o for n in m.cameras}
     assert seen == {"cc", "cd"}
     assert node.count["out_of_view"] == 2 * 16  # CA and CB skipped at every trigger after the first observation
-    baseline = CaptureNode(replace(cfg, capture=replace(cfg.capture, view_horizon_s=0.0)))
+    baseline = searching_every_second(cfg, view_horizon_s=0.0)
     assert [len(o) for o in flight(baseline, LOW_NEAR, (0.0, -1.0, 0.0), 20)] == [len(o) for o in out]
     assert baseline.count["out_of_view"] == 0
 
@@ -99,7 +105,7 @@ def rendered_by_camera(node: CaptureNode) -> dict[str, int]:
 def test_a_tracked_ball_is_read_and_rendered_by_the_pair_of_its_heading_only(cfg, start, v, pair, renders):
     """The lost search (every camera) finds the ball at the second trigger; the next reads the
     incoming pair (no heading yet: taken as incoming), and from then on its heading's pair only."""
-    node = CaptureNode(cfg)
+    node = searching_every_second(cfg)
     rendered = rendered_by_camera(node)
     out = flight(node, start, v, 14)
     assert not out[0] and all(out[1:])
@@ -108,7 +114,7 @@ def test_a_tracked_ball_is_read_and_rendered_by_the_pair_of_its_heading_only(cfg
     assert all(o[0].cameras == pair for o in out[3:])
     assert rendered == renders  # a camera not read renders nothing
     assert node.count["pair_fallbacks"] == 0
-    every = CaptureNode(replace(cfg, capture=replace(cfg.capture, incoming_cameras=(), return_cameras=())))
+    every = searching_every_second(cfg, incoming_cameras=(), return_cameras=())
     assert all(set(o[0].cameras) == {"ca", "cb", "cc", "cd"} for o in flight(every, start, v, 14)[1:])
 
 
