@@ -150,7 +150,7 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
         "completed": done,
     }
     if cpu:
-        result["cpu"] = cpu_summary(cpu, render)
+        result["cpu"] = cpu_summary(cpu, render, cfg.sim.time_scale)
     if problems:
         result["problems"] = problems
     plot = out_dir / f"sim-{stamp}-landings.png"
@@ -223,13 +223,15 @@ def _play(
     return False
 
 
-def cpu_summary(shares: dict[str, float | None], render: list) -> dict:
+def cpu_summary(shares: dict[str, float | None], render: list, scale: float = 1.0) -> dict:
     """The processes' CPU over the rallies (share of one core each, from /proc), their total, and
     the robot's own: without the stand-ins (the stub, the simulated drives, the cameras' rendering
-    inside the capture process, from its heartbeats' render_cpu_ms)."""
+    inside the capture process, from its heartbeats' render_cpu_ms). The heartbeats' times are
+    the session's clock: at time scale `scale` a simulated second is 1 / scale wall seconds."""
     rendering = 0.0
     if len(render) == 2 and render[1][0] > render[0][0]:
-        rendering = (render[1][1] - render[0][1]) / 1000.0 / (render[1][0] - render[0][0])
+        wall_s = (render[1][0] - render[0][0]) / scale
+        rendering = (render[1][1] - render[0][1]) / 1000.0 / wall_s
     robot = sum(v for k, v in shares.items() if v is not None and k not in STAND_INS) - rendering
     return {
         "processes": {

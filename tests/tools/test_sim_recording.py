@@ -1,6 +1,6 @@
 """`ttbot sim`'s recording side: processes that do not start in time end in the problems list
 (not a traceback for a recording that was never written); a killed `ttbot sim` leaves no process
-of its session running."""
+of its session running; the CPU line's shares at a slowed clock."""
 
 from __future__ import annotations
 
@@ -10,6 +10,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import pytest
 
 from tools import sim_cmd
 from tools.cli import main
@@ -48,3 +50,13 @@ def test_a_killed_sim_stops_every_process_of_its_session(tmp_path):
     while (left := [p for p in children if Path(f"/proc/{p}").exists()]) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not left, f"still running after ttbot sim was killed: {left}"
+
+
+def test_the_renderings_share_is_of_wall_seconds_at_a_slowed_clock():
+    shares = {"capture": 0.30, "tracker": 0.10, "sim": 0.10, "drives": 0.10}
+    render = [(100.0, 0), (103.5, 1000)]  # 1 s of rendering CPU over 3.5 simulated seconds
+    real_time = sim_cmd.cpu_summary(shares, render)
+    slowed = sim_cmd.cpu_summary(shares, render, scale=0.35)  # the same 3.5 s took 10 wall seconds
+    assert real_time["rendering"] == pytest.approx(1.0 / 3.5, abs=1e-4)
+    assert slowed["rendering"] == pytest.approx(0.1, abs=1e-4)
+    assert slowed["robot"] == pytest.approx(0.30 + 0.10 - 0.1, abs=1e-4)  # the stub and the drives are stand-ins
