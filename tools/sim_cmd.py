@@ -184,13 +184,16 @@ def _summarise_recordings(recording: Path, problems: list[str]) -> tuple[Session
 
 
 def _wait_running(sub: Subscriber, sup: Supervisor, names: set[str], timeout_s: float) -> set[str]:
+    """Which of `names` said "running" in a heartbeat before timeout_s [s]; returns as soon as all did
+    (the others' heartbeats do not count: waiting for the stub alone once ran to the timeout, so the
+    CPU window and the first rallies' events began a minute late)."""
     running: set[str] = set()
     deadline = time.monotonic() + timeout_s
     while running != names and time.monotonic() < deadline:
         sup.poll()
         if sub.socket.poll(100):
             for msg in sub.receive():
-                if isinstance(msg, Heartbeat) and msg.state == "running":
+                if isinstance(msg, Heartbeat) and msg.state == "running" and msg.service in names:
                     running.add(msg.service)
     return running
 

@@ -1,6 +1,7 @@
 """`ttbot sim`'s recording side: processes that do not start in time end in the problems list
 (not a traceback for a recording that was never written); a killed `ttbot sim` leaves no process
-of its session running; the CPU line's shares at a slowed clock."""
+of its session running; waiting for the stub ends at its first heartbeat; the CPU line's shares
+at a slowed clock."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from app.bus.messages import Heartbeat
 from tools import sim_cmd
 from tools.cli import main
 
@@ -60,3 +62,29 @@ def test_the_renderings_share_is_of_wall_seconds_at_a_slowed_clock():
     assert real_time["rendering"] == pytest.approx(1.0 / 3.5, abs=1e-4)
     assert slowed["rendering"] == pytest.approx(0.1, abs=1e-4)
     assert slowed["robot"] == pytest.approx(0.30 + 0.10 - 0.1, abs=1e-4)  # the stub and the drives are stand-ins
+
+
+class _Heartbeats:
+    """A subscriber stand-in: each poll has the next heartbeat waiting."""
+
+    def __init__(self, services: list[str]) -> None:
+        self.waiting = [Heartbeat(service=s, t=100.0, state="running", counters={}) for s in services]
+        self.socket = self
+
+    def poll(self, _timeout_ms: int = 0) -> bool:
+        return bool(self.waiting)
+
+    def receive(self) -> list:
+        return [self.waiting.pop(0)] if self.waiting else []
+
+
+class _Quiet:
+    def poll(self) -> list[str]:
+        return []
+
+
+def test_waiting_for_the_stub_ends_at_its_first_heartbeat_whatever_else_runs():
+    sub = _Heartbeats(["arm", "capture", "sim", "fsm"])
+    assert sim_cmd._wait_running(sub, _Quiet(), {"sim"}, timeout_s=5.0) == {"sim"}
+    assert [m.service for m in sub.waiting] == ["fsm"]  # it stopped at the stub's heartbeat: no wait to the timeout
+    assert sim_cmd._wait_running(_Heartbeats(["arm"]), _Quiet(), {"sim"}, timeout_s=0.3) == set()
