@@ -184,9 +184,8 @@ def _summarise_recordings(recording: Path, problems: list[str]) -> tuple[Session
 
 
 def _wait_running(sub: Subscriber, sup: Supervisor, names: set[str], timeout_s: float) -> set[str]:
-    """Which of `names` said "running" in a heartbeat before timeout_s [s]; returns as soon as all did
-    (the others' heartbeats do not count: waiting for the stub alone once ran to the timeout, so the
-    CPU window and the first rallies' events began a minute late)."""
+    """Which of `names` said "running" in a heartbeat before timeout_s [s]; returns as soon as all of
+    them did (the other services' heartbeats do not count: the CPU window starts at the return)."""
     running: set[str] = set()
     deadline = time.monotonic() + timeout_s
     while running != names and time.monotonic() < deadline:

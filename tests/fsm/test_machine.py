@@ -240,9 +240,10 @@ def test_a_second_ball_does_not_disturb_the_one_being_played(cfg, fsm):
 
 @pytest.mark.parametrize("tick_s", [0.02, 0.01, 0.005])
 def test_the_fsm_renews_the_arms_lease_at_its_period_though_its_ticks_come_late(cfg, arm, tick_s):
-    fsm = RobotFsm(replace(cfg.fsm, tick_period_s=tick_s), arm, "cooperative", 0.02, cfg.servo_correction)
+    fsm = RobotFsm(replace(cfg.fsm, tick_period_s=tick_s), arm, "cooperative", cfg.physics.ball.radius_m)
     late = np.random.default_rng(0).uniform(0.0, 0.3 * tick_s, 200)  # each tick up to 30 % of a period late
     times = [T0 + k * tick_s + d for k, d in enumerate(late)]
+    # no arm states come: the fsm goes to fault, and leases all the same
     leases = [m.t for t in times for m in fsm.tick(t) if isinstance(m, ArmLease)]
     period = max(cfg.fsm.lease_period_s, tick_s)
     assert len(leases) == pytest.approx((times[-1] - times[0]) / period, abs=2)
