@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from app.schema import param
+from ttbot.schema import param
 
 
 @dataclass(frozen=True)

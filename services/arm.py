@@ -30,17 +30,17 @@ import time
 import traceback
 from dataclasses import replace
 
-from app.arm.command_check import refusal
-from app.arm.fault import AutoReset, Lease
-from app.arm.kinematics import ArmModel
-from app.arm.knots import Trajectory
-from app.arm.servo_correction import CorrectedStroke
-from app.arm.servo_link import COMMAND, INTERNAL, ServoLink
-from app.bus.messages import ArmCommand, ArmLease, ArmState, BallPrediction, Message
-from app.config import Config
-from app.config.loader import config_dir
-from services.runtime import Node
-from services.transport import runtime_dir
+from ttbot.arm.command_check import refusal
+from ttbot.arm.fault import AutoReset, Lease
+from ttbot.arm.kinematics import ArmModel
+from ttbot.arm.knots import Trajectory
+from ttbot.arm.servo_correction import CorrectedStroke
+from ttbot.arm.servo_link import COMMAND, INTERNAL, ServoLink
+from ttbot.bus.messages import ArmCommand, ArmLease, ArmState, BallPrediction, Message
+from ttbot.config import Config
+from ttbot.config.loader import config_dir
+from ttbot.services.runtime import Node
+from ttbot.services.transport import runtime_dir
 
 log = logging.getLogger("ttbot.arm")
 # how long a thread may hold the GIL while another waits (Python's default is 5 ms, more than a

@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING
 import zmq
 import zmq.auth
 
-from app.errors import TtbotError
+from ttbot.errors import TtbotError
 
 if TYPE_CHECKING:
     from zmq.auth.thread import ThreadAuthenticator

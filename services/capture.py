@@ -20,18 +20,18 @@ from collections.abc import Callable
 
 import numpy as np
 
-from app.bus.meaning import MeaningCheck
-from app.bus.messages import BallObservation, Message, SimTruth
-from app.config import Config
-from app.config.loader import config_dir
-from app.errors import DeviceError
-from app.perception.camera import Camera
-from app.perception.detect import BallDetector
-from app.perception.render import Renderer
-from app.perception.search import BallInView, LostSearch, PairOfFlight, PixelTrack
-from app.perception.sources import FrameSource, SyntheticSource, open_source
-from app.perception.triangulate import pair_by_time, triangulate
-from services.runtime import Node
+from ttbot.bus.meaning import MeaningCheck
+from ttbot.bus.messages import BallObservation, Message, SimTruth
+from ttbot.config import Config
+from ttbot.config.loader import config_dir
+from ttbot.errors import DeviceError
+from ttbot.perception.camera import Camera
+from ttbot.perception.detect import BallDetector
+from ttbot.perception.render import Renderer
+from ttbot.perception.search import BallInView, LostSearch, PairOfFlight, PixelTrack
+from ttbot.perception.sources import FrameSource, SyntheticSource, open_source
+from ttbot.perception.triangulate import pair_by_time, triangulate
+from ttbot.services.runtime import Node
 
 OUT_OF_SIGHT_M = np.array([0.0, 0.0, -10.0])  # where an empty scene's ball is drawn: below every camera's view
 

@@ -21,16 +21,16 @@ import time
 import can
 import canopen
 
-from app.arm.kinematics import ArmModel
-from app.arm.servo_link import sim_drive_config
-from app.arm.sim_drives import DriveBank
-from app.bus.messages import Message
-from app.config import Config
-from app.config.loader import config_dir
-from app.errors import DeviceError
-from services.arm import can_config
-from services.runtime import Node
-from services.transport import runtime_dir
+from ttbot.arm.kinematics import ArmModel
+from ttbot.arm.servo_link import sim_drive_config
+from ttbot.arm.sim_drives import DriveBank
+from ttbot.bus.messages import Message
+from ttbot.config import Config
+from ttbot.config.loader import config_dir
+from ttbot.errors import DeviceError
+from ttbot.services.arm import can_config
+from ttbot.services.runtime import Node
+from ttbot.services.transport import runtime_dir
 
 log = logging.getLogger("ttbot.drives")
 RECV_TIMEOUT_S = 0.005  # the thread looks at the heartbeat timer at least this often

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import logging
 
-from app.arm.kinematics import ArmModel
-from app.bus.messages import ArmState, BallPrediction, FsmState, Message, PlanReply
-from app.config import Config
-from app.config.loader import config_dir
-from app.fsm.machine import RobotFsm
-from services.runtime import Node
+from ttbot.arm.kinematics import ArmModel
+from ttbot.bus.messages import ArmState, BallPrediction, FsmState, Message, PlanReply
+from ttbot.config import Config
+from ttbot.config.loader import config_dir
+from ttbot.fsm.machine import RobotFsm
+from ttbot.services.runtime import Node
 
 log = logging.getLogger("ttbot.fsm")
 

@@ -17,10 +17,10 @@ import logging
 import time
 from pathlib import Path
 
-from app.bus.messages import TOPICS, Message
-from app.config import Config
-from app.record.session import SessionWriter
-from services.runtime import Node
+from ttbot.bus.messages import TOPICS, Message
+from ttbot.config import Config
+from ttbot.record.session import SessionWriter
+from ttbot.services.runtime import Node
 
 log = logging.getLogger("ttbot.recorder")
 

@@ -6,21 +6,21 @@ import importlib
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from services.auth import OPERATOR
+from ttbot.services.auth import OPERATOR
 
 if TYPE_CHECKING:  # the table itself imports nothing heavy: ttbot status reads it
-    from app.config import Config
-    from services.runtime import Node
+    from ttbot.config import Config
+    from ttbot.services.runtime import Node
 
 SERVICES: dict[str, tuple[str, str]] = {
-    "sim": ("services.sim", "SimNode"),
-    "arm": ("services.arm", "ArmNode"),
-    "capture": ("services.capture", "CaptureNode"),
-    "tracker": ("services.tracker", "TrackerNode"),
-    "strategy": ("services.strategy", "StrategyNode"),
-    "fsm": ("services.fsm", "FsmNode"),
-    "recorder": ("services.recorder", "RecorderNode"),
-    "drives": ("services.drives", "DrivesNode"),
+    "sim": ("ttbot.services.sim", "SimNode"),
+    "arm": ("ttbot.services.arm", "ArmNode"),
+    "capture": ("ttbot.services.capture", "CaptureNode"),
+    "tracker": ("ttbot.services.tracker", "TrackerNode"),
+    "strategy": ("ttbot.services.strategy", "StrategyNode"),
+    "fsm": ("ttbot.services.fsm", "FsmNode"),
+    "recorder": ("ttbot.services.recorder", "RecorderNode"),
+    "drives": ("ttbot.services.drives", "DrivesNode"),
 }
 # scheduling priority (nice) of each process. The plan path (fsm and strategy engine) first: on two
 # loaded cores a refined plan's answer waited for the CPU (p50 11 ms, at most 26 ms, for a 4.6 ms

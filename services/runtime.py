@@ -47,12 +47,12 @@ from typing import TYPE_CHECKING, Any
 
 import zmq
 
-from app.bus.messages import TOPICS, Heartbeat, Message, PlanReply, PlanRequest
-from app.bus.wire import Decoder, encode
-from app.config import load_config
-from app.errors import TtbotError
-from services.control import decode_request, encode_reply
-from services.transport import (
+from ttbot.bus.messages import TOPICS, Heartbeat, Message, PlanReply, PlanRequest
+from ttbot.bus.wire import Decoder, encode
+from ttbot.config import load_config
+from ttbot.errors import TtbotError
+from ttbot.services.control import decode_request, encode_reply
+from ttbot.services.transport import (
     HANDSHAKE_RETRY_S,
     MAX_BATCH,
     RECONNECT_IVL_MS,
@@ -67,7 +67,7 @@ from services.transport import (
 )
 
 if TYPE_CHECKING:
-    from app.config import Config
+    from ttbot.config import Config
 
 MAX_PLAN_CLIENTS = 4  # distinct plan requesters answered per batch (the robot has one: the fsm)
 LOGGED_PER_ERROR = 10  # an error type is logged this often, then at every power of ten of its count
@@ -268,7 +268,7 @@ class Service:
         self.subs: list[Subscriber] = []
         bus = cfg.bus
         self.clock = cfg.sim.clock  # simulated time (app/clock.py): the wall clock unless a simulation runs slowed
-        from app.config.edge import edge_check  # the arm's model: here, so that ttbot status need not import it
+        from ttbot.config.edge import edge_check  # the arm's model: here, so that ttbot status need not import it
 
         check = edge_check(cfg, [t for topics in node.inputs().values() for t in topics])  # what inputs must mean
         try:

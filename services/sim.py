@@ -11,15 +11,15 @@ import logging
 
 import numpy as np
 
-from app.arm.kinematics import ArmModel
-from app.bus.messages import ArmState, Message, SimEvent
-from app.config import Config
-from app.config.loader import config_dir
-from app.sim.opponent import opponent_balls
-from app.sim.stub import PhysicsStub
-from app.sim.world import true_physics
-from app.strategy.region import LandingRegion
-from services.runtime import Node
+from ttbot.arm.kinematics import ArmModel
+from ttbot.bus.messages import ArmState, Message, SimEvent
+from ttbot.config import Config
+from ttbot.config.loader import config_dir
+from ttbot.services.runtime import Node
+from ttbot.sim.opponent import opponent_balls
+from ttbot.sim.stub import PhysicsStub
+from ttbot.sim.world import true_physics
+from ttbot.strategy.region import LandingRegion
 
 log = logging.getLogger("ttbot.sim")
 

@@ -17,13 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
-from app.bus.messages import ArmCommand, BallLanding, Message, PlanReply, PlanRequest
-from app.config import Config
-from app.strategy.learning import Learner
-from app.strategy.memory import Memory, RecordBounds
-from app.strategy.planner import Planner
-from app.strategy.requests import ReturnLog, answer
-from services.runtime import Node
+from ttbot.bus.messages import ArmCommand, BallLanding, Message, PlanReply, PlanRequest
+from ttbot.config import Config
+from ttbot.services.runtime import Node
+from ttbot.strategy.learning import Learner
+from ttbot.strategy.memory import Memory, RecordBounds
+from ttbot.strategy.planner import Planner
+from ttbot.strategy.requests import ReturnLog, answer
 
 log = logging.getLogger("ttbot.strategy")
 MAX_RETURN_FLIGHT_S = 2.0  # a landing later than this after the hit is not that return's

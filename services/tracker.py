@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from app.bus.messages import BallObservation, Message
-from app.config import Config
-from app.tracking.watch import BallWatch
-from services.runtime import Node
+from ttbot.bus.messages import BallObservation, Message
+from ttbot.config import Config
+from ttbot.services.runtime import Node
+from ttbot.tracking.watch import BallWatch
 
 
 class TrackerNode(Node):

@@ -39,14 +39,14 @@ from typing import Any
 import zmq
 from zmq.utils.monitor import parse_monitor_message
 
-from app.bus.meaning import MeaningCheck
-from app.bus.messages import Message
-from app.bus.wire import Decoder, encode_stamped
-from app.clock import REAL_TIME, Clock
-from app.config.bus import BusConfig
-from app.errors import TtbotError
-from services.auth import OPERATOR, KeyRing, LoopZap, check_private, thread_zap
-from services.timerfd import open_timer
+from ttbot.bus.meaning import MeaningCheck
+from ttbot.bus.messages import Message
+from ttbot.bus.wire import Decoder, encode_stamped
+from ttbot.clock import REAL_TIME, Clock
+from ttbot.config.bus import BusConfig
+from ttbot.errors import TtbotError
+from ttbot.services.auth import OPERATOR, KeyRing, LoopZap, check_private, thread_zap
+from ttbot.services.timerfd import open_timer
 
 log = logging.getLogger("ttbot.transport")
 MAX_BATCH = 256  # messages taken from one socket per readiness: the loop's timers run between batches

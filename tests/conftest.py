@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from app.config import Config, load_config
-from app.sim.ball_states import shared_data_dir
+from ttbot.config import Config, load_config
+from ttbot.sim.ball_states import shared_data_dir
 
 
 @pytest.fixture(scope="session")

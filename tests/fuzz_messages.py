@@ -21,8 +21,8 @@ import msgpack
 import numpy as np
 from hypothesis import strategies as st
 
-from app.bus.meaning import MeaningCheck
-from app.bus.messages import (
+from ttbot.bus.meaning import MeaningCheck
+from ttbot.bus.messages import (
     ArmCommand,
     ArmLease,
     ArmState,
@@ -38,10 +38,10 @@ from app.bus.messages import (
     SimEvent,
     SimTruth,
 )
-from app.bus.wire import SCHEMA_VERSION, Decoder, encode
-from app.config import Config
-from app.config.edge import edge_check
-from services.runtime import Harness, Node
+from ttbot.bus.wire import SCHEMA_VERSION, Decoder, encode
+from ttbot.config import Config
+from ttbot.config.edge import edge_check
+from ttbot.services.runtime import Harness, Node
 
 EXTREME_FLOATS = (1e300, -1e300, 5e-324, -5e-324, 1e150, -1e150, 1.7976931348623157e308, -0.0, 0.0, 1e-9, 1e9)
 EXTREME_INTS = (0, -1, 2**63 - 1, -(2**63), 2**31, 10**12)

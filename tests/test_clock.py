@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from app.clock import Clock
+from ttbot.clock import Clock
 
 
 def test_real_time_is_the_wall_clock():

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from app.arm.kinematics import ArmModel
-from app.arm.posture import PostureResult, search
-from app.config import Config, config_dir
+from ttbot.arm.kinematics import ArmModel
+from ttbot.arm.posture import PostureResult, search
+from ttbot.config import Config, config_dir
 
 
 def register(sub, common: argparse.ArgumentParser) -> dict:

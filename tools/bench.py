@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.config import Config
+from ttbot.config import Config
 
 Setup = Callable[[Config], Callable[[], object]]
 
@@ -31,7 +31,7 @@ class Case:
 
 
 def all_cases() -> list[Case]:
-    from tools import (
+    from ttbot.tools import (
         bench_arm,
         bench_bus,
         bench_perception,

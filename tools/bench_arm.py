@@ -10,14 +10,14 @@ from dataclasses import replace
 
 import numpy as np
 
-from app.arm.kinematics import ArmModel
-from app.arm.knots import Trajectory
-from app.arm.servo_correction import CorrectedStroke
-from app.arm.strike import face_centre, plan_strike
-from app.bus.messages import ArmCommand, BallPrediction
-from app.config import Config, config_dir
-from app.errors import PlanningRefusal
-from tools.bench import Case
+from ttbot.arm.kinematics import ArmModel
+from ttbot.arm.knots import Trajectory
+from ttbot.arm.servo_correction import CorrectedStroke
+from ttbot.arm.strike import face_centre, plan_strike
+from ttbot.bus.messages import ArmCommand, BallPrediction
+from ttbot.config import Config, config_dir
+from ttbot.errors import PlanningRefusal
+from ttbot.tools.bench import Case
 
 
 def _targets(cfg: Config) -> tuple[ArmModel, list[tuple[np.ndarray, np.ndarray]]]:
@@ -77,7 +77,7 @@ def _servo_correction(cfg: Config) -> Callable[[], object]:
 
 
 def _link(cfg: Config, channel: str):
-    from app.arm.servo_link import ServoLink
+    from ttbot.arm.servo_link import ServoLink
 
     arm = ArmModel(cfg.arm, cfg.frames.shoulder, config_dir())
     link = ServoLink(replace(cfg.can, channel=channel, interface="virtual", simulated=True), arm, config_dir())
@@ -130,8 +130,8 @@ def _fault_reaction(cfg: Config) -> dict:
     """For each kind of fault, with the servo loop of the arm service on simulated drives: SYNCs
     from the fault to QUICK STOP ACTIVE on every drive not in FAULT (the worst drive), and the
     fault's kind."""
-    from app.bus.messages import ArmLease
-    from services.arm import ArmNode
+    from ttbot.bus.messages import ArmLease
+    from ttbot.services.arm import ArmNode
 
     def run(node: ArmNode, cycles: int, lease: bool = True, until=None) -> None:
         for _ in range(cycles):

@@ -19,13 +19,13 @@ from pathlib import Path
 import numpy as np
 import zmq
 
-from app.bus.messages import ArmCommand, ArmState, BallPrediction, Message
-from app.bus.wire import Decoder, encode_stamped
-from app.config import Config
-from app.config.edge import edge_check
-from services.auth import KeyRing, create_keys
-from services.transport import Publisher, Security, Subscriber
-from tools.bench import Case
+from ttbot.bus.messages import ArmCommand, ArmState, BallPrediction, Message
+from ttbot.bus.wire import Decoder, encode_stamped
+from ttbot.config import Config
+from ttbot.config.edge import edge_check
+from ttbot.services.auth import KeyRing, create_keys
+from ttbot.services.transport import Publisher, Security, Subscriber
+from ttbot.tools.bench import Case
 
 HOPS = 400  # messages timed, at RATE_HZ
 RATE_HZ = 200.0
@@ -83,7 +83,7 @@ def _hop_figures(curve: bool) -> dict:
         ctx = zmq.Context()
         security = _security(keys, "bench", out, back)
         pub = Publisher(ctx, out, "bench", sndhwm=10_000, security=security)
-        code = f"from tools.bench_bus import echo; echo({out!r}, {back!r}, {keys!r})"
+        code = f"from ttbot.tools.bench_bus import echo; echo({out!r}, {back!r}, {keys!r})"
         child = subprocess.Popen([sys.executable, "-c", code])
         sub = Subscriber(ctx, [back], [TOPIC], rcvhwm=1000, security=security)
         poller = zmq.Poller()

@@ -6,12 +6,12 @@ from collections.abc import Callable
 
 import numpy as np
 
-from app.config import Config
-from app.perception.camera import Camera
-from app.perception.detect import BallDetector
-from app.perception.render import Renderer
-from app.perception.triangulate import triangulate
-from tools.bench import Case
+from ttbot.config import Config
+from ttbot.perception.camera import Camera
+from ttbot.perception.detect import BallDetector
+from ttbot.perception.render import Renderer
+from ttbot.perception.triangulate import triangulate
+from ttbot.tools.bench import Case
 
 
 def _stereo_roi(cfg: Config) -> Callable[[], object]:

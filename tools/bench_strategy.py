@@ -8,13 +8,13 @@ from dataclasses import replace
 
 import numpy as np
 
-from app.config import Config
-from app.physics.model import BallState
-from app.strategy.dwa import DwaEstimator
-from app.strategy.learning import Learner, features_of
-from app.strategy.memory import Memory, ReturnRecord
-from app.strategy.planner import Planner
-from tools.bench import Case
+from ttbot.config import Config
+from ttbot.physics.model import BallState
+from ttbot.strategy.dwa import DwaEstimator
+from ttbot.strategy.learning import Learner, features_of
+from ttbot.strategy.memory import Memory, ReturnRecord
+from ttbot.strategy.planner import Planner
+from ttbot.tools.bench import Case
 
 
 def _synthetic_records(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

@@ -14,14 +14,14 @@ from collections.abc import Callable
 
 import numpy as np
 
-from app.arm.kinematics import ArmModel
-from app.bus.messages import BallPrediction
-from app.bus.wire import encode
-from app.config import Config, config_dir
-from app.fsm.machine import RobotFsm
-from app.strategy.planner import Planner
-from app.strategy.requests import answer
-from tools.bench import Case
+from ttbot.arm.kinematics import ArmModel
+from ttbot.bus.messages import BallPrediction
+from ttbot.bus.wire import encode
+from ttbot.config import Config, config_dir
+from ttbot.fsm.machine import RobotFsm
+from ttbot.strategy.planner import Planner
+from ttbot.strategy.requests import answer
+from ttbot.tools.bench import Case
 
 SIM_RALLIES = 5
 
@@ -59,7 +59,7 @@ def _correction(cfg: Config) -> Callable[[], object]:
 def _session(rallies: int = SIM_RALLIES) -> dict:
     """One short `ttbot sim` at time scale 1 on this machine, shared by the system cases."""
     with tempfile.TemporaryDirectory() as out:
-        argv = [sys.executable, "-m", "tools.cli", "sim", "--rallies", str(rallies), "--json", "--out", out]
+        argv = [sys.executable, "-m", "ttbot.tools.cli", "sim", "--rallies", str(rallies), "--json", "--out", out]
         run = subprocess.run(argv, capture_output=True, text=True, timeout=900)
         lines = run.stdout.strip().splitlines()
         if run.returncode != 0 or not lines:

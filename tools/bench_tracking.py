@@ -31,18 +31,18 @@ from pathlib import Path
 
 import numpy as np
 
-from app.config import Config
-from app.physics.model import BallState, PhysicsParams
-from app.physics.trajectory import Stop, fly
-from app.sim.ball_states import shared_data_dir
-from app.tracking.evaluation import evaluate, spin_summary, summarise
-from app.tracking.filter import BallTracker, TrackerConfig
-from app.tracking.flight_fit import fit_flights
-from app.tracking.hitting import predict_hit
-from app.tracking.recorded import Recorded, load_set
-from app.tracking.spin_prior import choose_spin_prior
-from app.tracking.table_fit import apply, calibrate_table
-from tools.bench import Case
+from ttbot.config import Config
+from ttbot.physics.model import BallState, PhysicsParams
+from ttbot.physics.trajectory import Stop, fly
+from ttbot.sim.ball_states import shared_data_dir
+from ttbot.tools.bench import Case
+from ttbot.tracking.evaluation import evaluate, spin_summary, summarise
+from ttbot.tracking.filter import BallTracker, TrackerConfig
+from ttbot.tracking.flight_fit import fit_flights
+from ttbot.tracking.hitting import predict_hit
+from ttbot.tracking.recorded import Recorded, load_set
+from ttbot.tracking.spin_prior import choose_spin_prior
+from ttbot.tracking.table_fit import apply, calibrate_table
 
 HORIZONS_S = (0.1, 0.2, 0.3)
 PLANE_Y_M = -1.2
@@ -200,7 +200,7 @@ PREDICT_FILE_ROWS = 1_000_000
 
 
 def _predict_file_figures(cfg: Config) -> dict:
-    from tools.cli import main
+    from ttbot.tools.cli import main
 
     rng = np.random.default_rng(1)
     flights = []

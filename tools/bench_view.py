@@ -25,12 +25,12 @@ from pathlib import Path
 import numpy as np
 import zmq
 
-from app.bus.messages import ArmState, BallObservation, BallPrediction, Heartbeat, SimTruth
-from app.config import Config
-from services.transport import Publisher, Security, endpoint
-from tools.bench import Case
-from tools.export_cmd import scene_builder
-from tools.proc_cpu import cpu_s
+from ttbot.bus.messages import ArmState, BallObservation, BallPrediction, Heartbeat, SimTruth
+from ttbot.config import Config
+from ttbot.services.transport import Publisher, Security, endpoint
+from ttbot.tools.bench import Case
+from ttbot.tools.export_cmd import scene_builder
+from ttbot.tools.proc_cpu import cpu_s
 
 WINDOW_S = 10.0  # CPU is measured over this long, each phase
 
@@ -124,8 +124,10 @@ def _live_figures(cfg: Config) -> dict:
         cfg = replace(cfg, bus=replace(cfg.bus, runtime_dir=run))
         log = Path(run) / "view.log"
         sets = ["--set", f'bus.runtime_dir="{run}"', "--set", "viewer.port=0"]
-        subprocess.run([sys.executable, "-m", "tools.cli", "keys", "init", *sets], check=True, capture_output=True)
-        argv = [sys.executable, "-m", "tools.cli", "view", *sets]
+        subprocess.run(
+            [sys.executable, "-m", "ttbot.tools.cli", "keys", "init", *sets], check=True, capture_output=True
+        )
+        argv = [sys.executable, "-m", "ttbot.tools.cli", "view", *sets]
         with log.open("w") as sink:
             view = subprocess.Popen(argv, stdout=sink, stderr=subprocess.STDOUT)
         stop = threading.Event()

@@ -26,14 +26,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from app.config import Config
-from app.errors import ConfigError
-from app.perception.camera import write_calibration
-from app.perception.chessboard import calibrate_intrinsics, calibrate_stereo
-from app.tracking.flight_fit import BOUNDS, fit_flights
-from app.tracking.recorded import Recorded, RowCounts, read_flights, read_spins
-from app.tracking.spin_prior import CANDIDATES_RADPS, HORIZON_S, MIN_SCORED, choose_spin_prior
-from app.tracking.table_fit import calibrate_table, has_net, overlay
+from ttbot.config import Config
+from ttbot.errors import ConfigError
+from ttbot.perception.camera import write_calibration
+from ttbot.perception.chessboard import calibrate_intrinsics, calibrate_stereo
+from ttbot.tracking.flight_fit import BOUNDS, fit_flights
+from ttbot.tracking.recorded import Recorded, RowCounts, read_flights, read_spins
+from ttbot.tracking.spin_prior import CANDIDATES_RADPS, HORIZON_S, MIN_SCORED, choose_spin_prior
+from ttbot.tracking.table_fit import calibrate_table, has_net, overlay
 
 MIN_ROWS = 10  # a recorded file with fewer usable rows is no flight
 MAX_FIT_FLIGHTS = 300  # the flight fit takes the first this many (its cost grows with them)

@@ -11,12 +11,12 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
-from app.config import config_dir, load_bus, load_config
-from app.config.bus import BusOnly
-from app.errors import TtbotError
+from ttbot.config import config_dir, load_bus, load_config
+from ttbot.config.bus import BusOnly
+from ttbot.errors import TtbotError
 
 if TYPE_CHECKING:
-    from app.config import Config
+    from ttbot.config import Config
 
 Handler = Callable[[argparse.Namespace, "Config"], int]
 BUS_ONLY = ("status", "ctl")  # operator commands that read only the [bus] table: no domain module is imported
@@ -50,7 +50,7 @@ def overlays(args: argparse.Namespace) -> list[str]:
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, Handler]]:
-    from tools import (
+    from ttbot.tools import (
         arm_cmd,
         bench,
         calibrate_cmd,
@@ -98,7 +98,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, Handler]]:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] and argv[0] in BUS_ONLY:  # answered in a fraction of a second: the whole schema is not loaded
-        from tools import service_cmd
+        from ttbot.tools import service_cmd
 
         parser = argparse.ArgumentParser(prog="ttbot")
         handlers = service_cmd.register(parser.add_subparsers(dest="command", required=True), config_args())

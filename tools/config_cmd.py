@@ -7,8 +7,8 @@ import json
 
 import tomli_w
 
-from app.config import Config
-from app.schema import to_plain
+from ttbot.config import Config
+from ttbot.schema import to_plain
 
 
 def register(sub, common: argparse.ArgumentParser) -> dict:

@@ -9,14 +9,14 @@ from dataclasses import asdict
 
 import canopen
 
-from app.arm.kinematics import ArmModel
-from app.arm.probe import NodeReport, probe
-from app.arm.servo_link import sim_drive_config
-from app.arm.sim_drives import DriveBank
-from app.config import Config, config_dir
-from app.errors import DeviceError
-from services.arm import can_config
-from services.control import request
+from ttbot.arm.kinematics import ArmModel
+from ttbot.arm.probe import NodeReport, probe
+from ttbot.arm.servo_link import sim_drive_config
+from ttbot.arm.sim_drives import DriveBank
+from ttbot.config import Config, config_dir
+from ttbot.errors import DeviceError
+from ttbot.services.arm import can_config
+from ttbot.services.control import request
 
 
 def register(sub, common: argparse.ArgumentParser) -> dict:

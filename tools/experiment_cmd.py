@@ -10,12 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from app.config import Config
-from app.errors import ConfigError
-from app.sim.ball_states import load_ball_states, shared_data_dir
-from app.sim.experiment import ExperimentResult, run_experiment
-from app.sim.robustness import check_targets, draw_world
-from app.strategy.learning import query
+from ttbot.config import Config
+from ttbot.errors import ConfigError
+from ttbot.sim.ball_states import load_ball_states, shared_data_dir
+from ttbot.sim.experiment import ExperimentResult, run_experiment
+from ttbot.sim.robustness import check_targets, draw_world
+from ttbot.strategy.learning import query
 
 
 def register(sub, common: argparse.ArgumentParser) -> dict:

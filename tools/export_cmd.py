@@ -16,12 +16,12 @@ from pathlib import Path
 import foxglove
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-from app.arm.kinematics import ArmModel
-from app.config import Config, config_dir
-from app.record.session import PROFILE, RecordingError, read_complete
-from app.strategy.region import LandingRegion
-from app.viz.channels import ViewChannels
-from app.viz.scene import INPUTS, SceneBuilder, view_topics
+from ttbot.arm.kinematics import ArmModel
+from ttbot.config import Config, config_dir
+from ttbot.record.session import PROFILE, RecordingError, read_complete
+from ttbot.strategy.region import LandingRegion
+from ttbot.viz.channels import ViewChannels
+from ttbot.viz.scene import INPUTS, SceneBuilder, view_topics
 
 
 def register(sub, common: argparse.ArgumentParser) -> dict:

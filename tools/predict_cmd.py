@@ -27,11 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from app.config import Config
-from app.errors import ConfigError
-from app.physics.trajectory import Stop, cross_plane_batch
-from app.tracking.filter import BallTracker
-from app.tracking.recorded import RowCounts, read_chunks
+from ttbot.config import Config
+from ttbot.errors import ConfigError
+from ttbot.physics.trajectory import Stop, cross_plane_batch
+from ttbot.tracking.filter import BallTracker
+from ttbot.tracking.recorded import RowCounts, read_chunks
 
 PROGRESS_S = 2.0
 PLANE_Y_RANGE_M = (-3.0, 0.0)  # hitting.plane_y_m's range

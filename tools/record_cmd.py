@@ -6,8 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
-from app.config import Config
-from app.record.recover import recover
+from ttbot.config import Config
+from ttbot.record.recover import recover
 
 
 def register(sub, common: argparse.ArgumentParser) -> dict:

@@ -19,17 +19,17 @@ from pathlib import Path
 import numpy as np
 import zmq
 
-from app.arm.kinematics import ArmModel
-from app.bus.messages import ArmState, BallObservation, BallPrediction, FsmState, PlanReply, PlanRequest
-from app.config import Config
-from app.config.loader import config_dir
-from app.errors import TtbotError
-from app.fsm.machine import RobotFsm
-from app.record.session import SessionReader
-from app.strategy.planner import Planner
-from app.strategy.requests import answer
-from app.tracking.watch import BallWatch
-from services.transport import Publisher, Security, endpoint
+from ttbot.arm.kinematics import ArmModel
+from ttbot.bus.messages import ArmState, BallObservation, BallPrediction, FsmState, PlanReply, PlanRequest
+from ttbot.config import Config
+from ttbot.config.loader import config_dir
+from ttbot.errors import TtbotError
+from ttbot.fsm.machine import RobotFsm
+from ttbot.record.session import SessionReader
+from ttbot.services.transport import Publisher, Security, endpoint
+from ttbot.strategy.planner import Planner
+from ttbot.strategy.requests import answer
+from ttbot.tracking.watch import BallWatch
 
 
 def register(sub, common: argparse.ArgumentParser) -> dict:

@@ -9,12 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
-from app.config import Config
-from app.errors import TtbotError
-from app.record import report
-from app.record.session import read_complete, session_files
-from app.strategy.designation import to_world
-from app.strategy.region import LandingRegion
+from ttbot.config import Config
+from ttbot.errors import TtbotError
+from ttbot.record import report
+from ttbot.record.session import read_complete, session_files
+from ttbot.strategy.designation import to_world
+from ttbot.strategy.region import LandingRegion
 
 
 def register(sub, common: argparse.ArgumentParser) -> dict:

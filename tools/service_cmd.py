@@ -14,18 +14,18 @@ import signal
 import time
 from typing import TYPE_CHECKING
 
-from app.config.bus import BusOnly
-from app.errors import TtbotError
-from services.auth import create_keys
-from services.control import ask_all, request
-from services.registry import NICE, ROBOT, SERVICES, SIMULATION, factory, key_names, realtime
-from services.runtime import run_service
-from services.transport import keys_dir, runtime_dir
-from tools.cli import overlays
-from tools.supervisor import Child, Supervisor
+from ttbot.config.bus import BusOnly
+from ttbot.errors import TtbotError
+from ttbot.services.auth import create_keys
+from ttbot.services.control import ask_all, request
+from ttbot.services.registry import NICE, ROBOT, SERVICES, SIMULATION, factory, key_names, realtime
+from ttbot.services.runtime import run_service
+from ttbot.services.transport import keys_dir, runtime_dir
+from ttbot.tools.cli import overlays
+from ttbot.tools.supervisor import Child, Supervisor
 
 if TYPE_CHECKING:
-    from app.config import Config
+    from ttbot.config import Config
 
 UP_FILE = "up.json"  # in the runtime folder: what `ttbot up` runs (its pid and the services)
 
@@ -77,14 +77,14 @@ def run_up(args: argparse.Namespace, cfg: Config) -> int:
         if made:
             print(f"ttbot up: made key pairs in {keys_dir(cfg.bus)} ({', '.join(made)})", flush=True)
     args.set = sets
-    from app.arm.servo_link import IN_PROCESS  # the arm's modules: not imported for ttbot status
+    from ttbot.arm.servo_link import IN_PROCESS  # the arm's modules: not imported for ttbot status
 
     priorities = realtime((args.sim or cfg.can.simulated) and cfg.can.interface in IN_PROCESS)
     up_file = runtime_dir(cfg.bus) / UP_FILE
     nice = NICE | {"view": NICE["recorder"]}  # the view yields the CPU to the robot as the recorder does
     sup = Supervisor(names, config_argv(args), log_dir=None, nice=nice, realtime=priorities, fork_server=True)
     if args.view:  # supervised like the services
-        from tools.view_cmd import view_argv  # the viewer's modules (the Foxglove SDK): not for ttbot status
+        from ttbot.tools.view_cmd import view_argv  # the viewer's modules (the Foxglove SDK): not for ttbot status
 
         sup.children["view"] = Child("view", view_argv(config_argv(args)), None)
         names.append("view")

@@ -20,20 +20,20 @@ from pathlib import Path
 
 import zmq
 
-from app.arm.servo_link import IN_PROCESS
-from app.bus.messages import Heartbeat, SimEvent
-from app.config import Config, load_config
-from app.errors import TtbotError
-from app.record import figures
-from app.record.session import RecordingError, SessionReader, session_files
-from app.record.summary import HIT_NEAR_S, SILENT_S, SessionSummary, summarise
-from services.registry import DEVICES, NICE, ROBOT, realtime
-from services.transport import Subscriber, endpoint, operator_security
-from tools.cli import overlays
-from tools.proc_cpu import CpuMeter
-from tools.report_cmd import table_geometry
-from tools.service_cmd import config_argv, session_keys
-from tools.supervisor import Supervisor
+from ttbot.arm.servo_link import IN_PROCESS
+from ttbot.bus.messages import Heartbeat, SimEvent
+from ttbot.config import Config, load_config
+from ttbot.errors import TtbotError
+from ttbot.record import figures
+from ttbot.record.session import RecordingError, SessionReader, session_files
+from ttbot.record.summary import HIT_NEAR_S, SILENT_S, SessionSummary, summarise
+from ttbot.services.registry import DEVICES, NICE, ROBOT, realtime
+from ttbot.services.transport import Subscriber, endpoint, operator_security
+from ttbot.tools.cli import overlays
+from ttbot.tools.proc_cpu import CpuMeter
+from ttbot.tools.report_cmd import table_geometry
+from ttbot.tools.service_cmd import config_argv, session_keys
+from ttbot.tools.supervisor import Supervisor
 
 START_TIMEOUT_S = 60.0
 PROGRESS_EVERY = 50  # returns: a long rally says how far it got

@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from app.config import Config
-from app.errors import ConfigError, Described
-from app.strategy.designation import to_world
-from app.strategy.planner import Planner
-from app.strategy.region import LandingRegion
-from app.strategy.region_fit import fit_region
+from ttbot.config import Config
+from ttbot.errors import ConfigError, Described
+from ttbot.strategy.designation import to_world
+from ttbot.strategy.planner import Planner
+from ttbot.strategy.region import LandingRegion
+from ttbot.strategy.region_fit import fit_region
 
 
 def register(sub, common: argparse.ArgumentParser) -> dict:

@@ -137,7 +137,7 @@ class ForkServer:
 
     def __init__(self, timeout_s: float = ZYGOTE_READY_S) -> None:
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        code = f"from tools.supervisor import zygote; zygote({theirs.fileno()})"
+        code = f"from ttbot.tools.supervisor import zygote; zygote({theirs.fileno()})"
         self.proc = subprocess.Popen([sys.executable, "-c", code], pass_fds=(theirs.fileno(),))
         theirs.close()
         self.sock = ours
@@ -174,8 +174,8 @@ def zygote(fd: int) -> None:
     sock = socket.socket(fileno=fd)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the supervisor's to handle; EOF ends us
     try:
-        from services.registry import SERVICES, factory
-        from tools.cli import build_parser
+        from ttbot.services.registry import SERVICES, factory
+        from ttbot.tools.cli import build_parser
 
         build_parser()  # every command's module
         for name in SERVICES:
@@ -243,7 +243,7 @@ def _run_forked(sock: socket.socket, request: dict, fds: list[int]) -> None:
         signal.signal(signal.SIGINT, signal.default_int_handler)
         _schedule(int(request["nice"]), int(request["priority"]))
         _prctl(PR_SET_NAME, f"ttbot-{request['argv'][1]}"[:15].encode())  # what ps -o comm and top show
-        from tools.cli import main
+        from ttbot.tools.cli import main
 
         sys.argv = ["ttbot", *request["argv"]]
         code = main(request["argv"])
@@ -310,7 +310,9 @@ class Supervisor:
                 self.server.close()
                 self.server = None
         if child.proc is None:
-            argv = [sys.executable, "-m", "tools.cli", *child.argv] if child.argv[:1] == ["service"] else child.argv
+            argv = (
+                [sys.executable, "-m", "ttbot.tools.cli", *child.argv] if child.argv[:1] == ["service"] else child.argv
+            )
             child.proc = subprocess.Popen(
                 argv,
                 stdout=child.log,

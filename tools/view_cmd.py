@@ -22,13 +22,13 @@ import time
 import foxglove
 import zmq
 
-from app.config import Config
-from app.errors import TtbotError
-from app.viz.channels import ViewChannels
-from app.viz.scene import INPUTS, view_topics
-from services.runtime import setup_logging
-from services.transport import Subscriber, endpoint, operator_security
-from tools.export_cmd import scene_builder
+from ttbot.config import Config
+from ttbot.errors import TtbotError
+from ttbot.services.runtime import setup_logging
+from ttbot.services.transport import Subscriber, endpoint, operator_security
+from ttbot.tools.export_cmd import scene_builder
+from ttbot.viz.channels import ViewChannels
+from ttbot.viz.scene import INPUTS, view_topics
 
 IDLE_POLL_S = 0.2  # how often an idle view looks for a new subscriber
 LATEST_ONLY = frozenset({b"arm.state", b"sim.truth", b"ball.observation", b"ball.prediction"})
@@ -46,7 +46,7 @@ def register(sub, common: argparse.ArgumentParser) -> dict:
 
 def view_argv(config_args: list[str]) -> list[str]:
     """The command line of a view process beside the services (`ttbot up --view`)."""
-    return [sys.executable, "-m", "tools.cli", "view", *config_args]
+    return [sys.executable, "-m", "ttbot.tools.cli", "view", *config_args]
 
 
 class Subscriptions:

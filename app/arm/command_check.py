@@ -11,8 +11,8 @@ import math
 
 import numpy as np
 
-from app.arm.kinematics import ArmModel
-from app.bus.messages import ArmCommand
+from ttbot.arm.kinematics import ArmModel
+from ttbot.bus.messages import ArmCommand
 
 KINDS = ("strike", "recover", "hold")
 MAX_AHEAD_S = 2.0  # a command's first knot at most this far ahead of now [s]

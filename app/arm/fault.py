@@ -22,7 +22,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 
-from app.schema import param
+from ttbot.schema import param
 
 AUTO_KINDS = ("communication", "command", "timing")
 

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from app.frames import Transform
-from app.physics.contact import cross
-from app.schema import param
+from ttbot.frames import Transform
+from ttbot.physics.contact import cross
+from ttbot.schema import param
 
 
 @dataclass(frozen=True)

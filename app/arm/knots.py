@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.bus.messages import ArmCommand
+from ttbot.bus.messages import ArmCommand
 
 
 class Trajectory:

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import canopen
 
-from app.arm import cia402
-from app.arm.pdo import PdoLayout, entry, split
-from app.errors import DeviceError
+from ttbot.arm import cia402
+from ttbot.arm.pdo import PdoLayout, entry, split
+from ttbot.errors import DeviceError
 
 CYCLIC_RX = ((cia402.CONTROLWORD, cia402.TARGET_POSITION),)  # groups kept in one frame
 CYCLIC_TX = ((cia402.STATUSWORD, cia402.POSITION_ACTUAL), (cia402.VELOCITY_ACTUAL,))

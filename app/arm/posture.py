@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from app.arm.kinematics import ArmModel
-from app.schema import param
+from ttbot.arm.kinematics import ArmModel
+from ttbot.schema import param
 
 
 @dataclass(frozen=True)

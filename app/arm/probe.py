@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import canopen
 
-from app.arm import cia402
+from ttbot.arm import cia402
 
 NMT_STATES = {
     0: "PRE-OP (boot-up)",  # a boot-up message: the node entered PRE-OPERATIONAL

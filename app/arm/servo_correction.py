@@ -24,11 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.arm.kinematics import ArmModel, perpendicular_basis
-from app.arm.knots import Trajectory
-from app.arm.strike import Quintic
-from app.bus.messages import BallPrediction
-from app.schema import param
+from ttbot.arm.kinematics import ArmModel, perpendicular_basis
+from ttbot.arm.knots import Trajectory
+from ttbot.arm.strike import Quintic
+from ttbot.bus.messages import BallPrediction
+from ttbot.schema import param
 
 WIDTH = 8  # o (7 joints [rad]) and tau [s] in one quintic
 KEPT = 3  # blends kept: the newest and the two before it (the setpoints just before it)

@@ -38,18 +38,18 @@ import can
 import canopen
 import numpy as np
 
-from app.arm import cia402
-from app.arm.cycle import cycle_time
-from app.arm.kinematics import ArmModel
-from app.arm.pdo import PdoLayout
-from app.arm.pdo_mapping import configure_pdos
-from app.arm.safety import SafetyLimiter
-from app.arm.sim_drives import DriveBank, DriveSimConfig
-from app.arm.uds_can import batched
-from app.arm.units import JointUnits
-from app.clock import REAL_TIME, Clock
-from app.errors import DeviceError
-from app.schema import param
+from ttbot.arm import cia402
+from ttbot.arm.cycle import cycle_time
+from ttbot.arm.kinematics import ArmModel
+from ttbot.arm.pdo import PdoLayout
+from ttbot.arm.pdo_mapping import configure_pdos
+from ttbot.arm.safety import SafetyLimiter
+from ttbot.arm.sim_drives import DriveBank, DriveSimConfig
+from ttbot.arm.uds_can import batched
+from ttbot.arm.units import JointUnits
+from ttbot.clock import REAL_TIME, Clock
+from ttbot.errors import DeviceError
+from ttbot.schema import param
 
 log = logging.getLogger("ttbot.arm.link")
 

@@ -27,11 +27,11 @@ from pathlib import Path
 import can
 import canopen
 
-from app.arm import cia402
-from app.arm.cycle import cycle_time
-from app.arm.pdo import PdoLayout, split
-from app.arm.uds_can import batched
-from app.arm.units import rpm_to_counts_per_s
+from ttbot.arm import cia402
+from ttbot.arm.cycle import cycle_time
+from ttbot.arm.pdo import PdoLayout, split
+from ttbot.arm.uds_can import batched
+from ttbot.arm.units import rpm_to_counts_per_s
 
 log = logging.getLogger("ttbot.drives")
 

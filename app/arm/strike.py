@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.arm.kinematics import ArmModel
-from app.errors import PlanningRefusal
+from ttbot.arm.kinematics import ArmModel
+from ttbot.errors import PlanningRefusal
 
 CHECK_SAMPLES = 50  # per segment; the servo's safety layer still clamps what falls between samples
 # follow-through: the racket's speed to zero; the last ones, short brakes, for a hit near a joint limit

@@ -19,8 +19,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields, is_dataclass
 from typing import Any, get_args, get_origin
 
-from app.errors import SchemaError
-from app.schema import param
+from ttbot.errors import SchemaError
+from ttbot.schema import param
 
 # what a field stands for (its `meaning`)
 TIME = "time"  # a time near now [s]

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
-from app.bus.meaning import (
+from ttbot.bus.meaning import (
     BALL_STATE,
     JOINT_KNOTS,
     JOINT_POSITIONS,
@@ -25,8 +25,8 @@ from app.bus.meaning import (
     UNIT,
     VELOCITY,
 )
-from app.errors import SchemaError
-from app.schema import param
+from ttbot.errors import SchemaError
+from ttbot.schema import param
 
 Vec3 = tuple[float, float, float]
 Vec7 = tuple[float, float, float, float, float, float, float]

@@ -24,10 +24,10 @@ import msgpack
 import msgspec
 import numpy as np
 
-from app.bus.meaning import MeaningCheck
-from app.bus.messages import TOPICS, Message
-from app.errors import SchemaError
-from app.schema import build, from_wire, wire_struct
+from ttbot.bus.meaning import MeaningCheck
+from ttbot.bus.messages import TOPICS, Message
+from ttbot.errors import SchemaError
+from ttbot.schema import build, from_wire, wire_struct
 
 SCHEMA_VERSION = 1
 MAX_BODY_BYTES = 1 << 20  # larger bodies are dropped unread

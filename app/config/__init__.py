@@ -6,14 +6,14 @@ import the domain modules behind the whole schema.
 
 from typing import Any
 
-from app.config.loader import config_dir, load_bus, load_config
+from ttbot.config.loader import config_dir, load_bus, load_config
 
 __all__ = ["Config", "config_dir", "load_bus", "load_config"]
 
 
 def __getattr__(name: str) -> Any:
     if name == "Config":
-        from app.config.sections import Config
+        from ttbot.config.sections import Config
 
         return Config
-    raise AttributeError(f"module 'app.config' has no attribute {name!r}")
+    raise AttributeError(f"module 'ttbot.config' has no attribute {name!r}")

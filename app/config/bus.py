@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from app.errors import SchemaError
-from app.schema import param
+from ttbot.errors import SchemaError
+from ttbot.schema import param
 
 
 @dataclass(frozen=True)

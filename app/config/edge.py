@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from app.arm.kinematics import ArmModel
-from app.bus.meaning import JointRanges, MeaningCheck
-from app.config.loader import config_dir
-from app.config.sections import Config
+from ttbot.arm.kinematics import ArmModel
+from ttbot.bus.meaning import JointRanges, MeaningCheck
+from ttbot.config.loader import config_dir
+from ttbot.config.sections import Config
 
 ARM_TOPICS = frozenset({"arm.command", "arm.state"})
 

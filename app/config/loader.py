@@ -12,12 +12,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from app.config.bus import BusConfig
-from app.errors import ConfigError, Described, SchemaError
-from app.schema import build
+from ttbot.config.bus import BusConfig
+from ttbot.errors import ConfigError, Described, SchemaError
+from ttbot.schema import build
 
 if TYPE_CHECKING:
-    from app.config.sections import Config
+    from ttbot.config.sections import Config
 
 SET_SOURCE = "--set"
 
@@ -107,7 +107,7 @@ def load_layers(files: Sequence[str | Path] = (), sets: Sequence[str] = ()) -> l
 def load_config(files: Sequence[str | Path] = (), sets: Sequence[str] = ()) -> Config:
     """default.toml, the overlay files in order, then the --set pairs, validated into Config,
     with every file it names (the URDF, the EDS, calibration files) there to be read."""
-    from app.config.sections import Config  # the whole schema imports the domain modules: only when asked
+    from ttbot.config.sections import Config  # the whole schema imports the domain modules: only when asked
 
     layers = load_layers(files, sets)
     merged, origin = merge_layers(layers)

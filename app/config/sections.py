@@ -6,27 +6,27 @@ import functools
 from dataclasses import dataclass
 from typing import Literal
 
-from app.arm.fault import SafetyConfig
-from app.arm.kinematics import ArmConfig
-from app.arm.posture import PostureConfig
-from app.arm.servo_correction import ServoCorrectionConfig
-from app.arm.servo_link import CanConfig
-from app.bus.meaning import EdgeLimits
-from app.clock import Clock
-from app.config.bus import BusConfig
-from app.errors import SchemaError
-from app.frames import Transform
-from app.fsm.machine import FsmConfig
-from app.perception.camera import CameraConfig
-from app.perception.detect import DetectorConfig
-from app.perception.render import RenderConfig
-from app.physics.model import PhysicsParams
-from app.schema import param
-from app.sim.stub import OpponentConfig, RallyConfig
-from app.sim.world import ExperimentConfig, WorldConfig
-from app.strategy.planner import StrategyConfig
-from app.tracking.filter import TrackerConfig
-from app.viz.config import ViewerConfig
+from ttbot.arm.fault import SafetyConfig
+from ttbot.arm.kinematics import ArmConfig
+from ttbot.arm.posture import PostureConfig
+from ttbot.arm.servo_correction import ServoCorrectionConfig
+from ttbot.arm.servo_link import CanConfig
+from ttbot.bus.meaning import EdgeLimits
+from ttbot.clock import Clock
+from ttbot.config.bus import BusConfig
+from ttbot.errors import SchemaError
+from ttbot.frames import Transform
+from ttbot.fsm.machine import FsmConfig
+from ttbot.perception.camera import CameraConfig
+from ttbot.perception.detect import DetectorConfig
+from ttbot.perception.render import RenderConfig
+from ttbot.physics.model import PhysicsParams
+from ttbot.schema import param
+from ttbot.sim.stub import OpponentConfig, RallyConfig
+from ttbot.sim.world import ExperimentConfig, WorldConfig
+from ttbot.strategy.planner import StrategyConfig
+from ttbot.tracking.filter import TrackerConfig
+from ttbot.viz.config import ViewerConfig
 
 Mode = Literal["cooperative", "competitive"]
 # the slowest rates and shortest times of other tables that mean something: a 1e-9 s servo period

@@ -32,12 +32,12 @@ from dataclasses import dataclass
 import numpy as np
 from transitions import Machine
 
-from app.arm.kinematics import ArmModel
-from app.arm.servo_correction import ServoCorrectionConfig
-from app.arm.strike import Strike, face_centre, plan_recovery, plan_strike
-from app.bus.messages import ArmCommand, ArmLease, ArmState, BallPrediction, FsmState, Message, PlanReply, PlanRequest
-from app.errors import PlanningRefusal
-from app.schema import param
+from ttbot.arm.kinematics import ArmModel
+from ttbot.arm.servo_correction import ServoCorrectionConfig
+from ttbot.arm.strike import Strike, face_centre, plan_recovery, plan_strike
+from ttbot.bus.messages import ArmCommand, ArmLease, ArmState, BallPrediction, FsmState, Message, PlanReply, PlanRequest
+from ttbot.errors import PlanningRefusal
+from ttbot.schema import param
 
 STATES = ["waiting", "tracking", "striking", "recovery", "fault"]
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from app.perception.camera import Camera
+from ttbot.perception.camera import Camera
 
 SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-5)
 BORDER_PX = 20  # a board with corners this close to the image border may be cut: the view is dropped

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from app.schema import param
+from ttbot.schema import param
 
 # a pixel's weight in the centroid, red - blue - 60 (saturated to 0..255), as cv2.transform's row
 ORANGE_WEIGHT = np.array([[-1.0, 0.0, 1.0, -60.0]])

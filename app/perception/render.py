@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from app.perception.camera import Camera
-from app.schema import param
+from ttbot.perception.camera import Camera
+from ttbot.schema import param
 
 BALL_BGR = np.array([30.0, 140.0, 250.0])  # an orange ball
 NOISE_TABLE_PX = 256  # side of the live path's table of noise draws [px]

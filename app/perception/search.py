@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.perception.camera import Camera
+from ttbot.perception.camera import Camera
 
 
 class PixelTrack:

@@ -15,9 +15,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from app.errors import DeviceError
-from app.perception.camera import CameraConfig
-from app.perception.render import Renderer
+from ttbot.errors import DeviceError
+from ttbot.perception.camera import CameraConfig
+from ttbot.perception.render import Renderer
 
 
 class FrameSource(ABC):

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from app.perception.camera import Camera
+from ttbot.perception.camera import Camera
 
 
 @dataclass(frozen=True)

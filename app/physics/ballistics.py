@@ -18,10 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-from app.errors import PlanningRefusal
-from app.physics.flight import IX, IY, IZ, Coefficients, Gap, event_time, rk4_step
-from app.physics.model import PhysicsParams
-from app.physics.table import contact_z, on_table, surface_z
+from ttbot.errors import PlanningRefusal
+from ttbot.physics.flight import IX, IY, IZ, Coefficients, Gap, event_time, rk4_step
+from ttbot.physics.model import PhysicsParams
+from ttbot.physics.table import contact_z, on_table, surface_z
 
 FD_STEP_MPS = 1e-5  # finite-difference step of the shooting Jacobian [m/s]
 SHOOT_TOL_M = 1e-6  # landing point reached to this [m]: below the integrator's own 5e-6 m

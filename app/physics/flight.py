@@ -20,7 +20,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from app.physics.model import BallParams, BallState
+from ttbot.physics.model import BallParams, BallState
 
 Components = tuple[Any, Any, Any, Any, Any, Any, Any, Any, Any]  # x, y, z, vx, vy, vz, wx, wy, wz
 

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.errors import SchemaError
-from app.schema import param
+from ttbot.errors import SchemaError
+from ttbot.schema import param
 
 
 @dataclass(frozen=True)

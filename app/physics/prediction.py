@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from app.physics.model import BallState, PhysicsParams
-from app.physics.trajectory import Flight, Stop, fly
+from ttbot.physics.model import BallState, PhysicsParams
+from ttbot.physics.trajectory import Flight, Stop, fly
 
 
 def plane_crossing(

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import root
 
-from app.errors import PlanningRefusal
-from app.physics.contact import impact
-from app.physics.model import BallParams, RacketParams
+from ttbot.errors import PlanningRefusal
+from ttbot.physics.contact import impact
+from ttbot.physics.model import BallParams, RacketParams
 
 
 @dataclass(frozen=True)

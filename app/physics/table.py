@@ -11,9 +11,9 @@ import math
 
 import numpy as np
 
-from app.physics.contact import impact
-from app.physics.flight import Gap
-from app.physics.model import BallParams, TableParams
+from ttbot.physics.contact import impact
+from ttbot.physics.flight import Gap
+from ttbot.physics.model import BallParams, TableParams
 
 STILL = np.zeros(3)
 

@@ -18,9 +18,9 @@ from typing import Literal
 
 import numpy as np
 
-from app.physics.flight import IY, IZ, Coefficients, Gap, components, event_state, event_time, rk4_step, state_of
-from app.physics.model import BallState, PhysicsParams
-from app.physics.table import bounce, contact_gap, hits_net, on_table
+from ttbot.physics.flight import IY, IZ, Coefficients, Gap, components, event_state, event_time, rk4_step, state_of
+from ttbot.physics.model import BallState, PhysicsParams
+from ttbot.physics.table import bounce, contact_gap, hits_net, on_table
 
 End = Literal["plane", "landed", "net", "off_table", "timeout", "time"]
 END_CODES: tuple[End, ...] = ("plane", "landed", "net", "off_table", "timeout", "time")

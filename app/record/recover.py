@@ -20,7 +20,7 @@ from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import Writer
 
-from app.record.session import METADATA, RecordingError, WriteThrough, check_start, check_version
+from ttbot.record.session import METADATA, RecordingError, WriteThrough, check_start, check_version
 
 
 @dataclass(frozen=True)

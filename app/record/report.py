@@ -17,10 +17,10 @@ import base64
 import html
 from dataclasses import dataclass, field
 
-from app.bus.messages import FsmState, Heartbeat, SimEvent
-from app.record import figures
-from app.record.session import Recorded
-from app.record.summary import SessionSummary, summarise
+from ttbot.bus.messages import FsmState, Heartbeat, SimEvent
+from ttbot.record import figures
+from ttbot.record.session import Recorded
+from ttbot.record.summary import SessionSummary, summarise
 
 CPU_COUNTER = "cpu_ms"  # a process's CPU time so far [ms], in its heartbeats
 # what the summary and the page read (not the true ball, the tracks, the requests: a third of a session's

@@ -32,9 +32,9 @@ from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
-from app.bus.messages import TOPICS, Message
-from app.bus.wire import SCHEMA_VERSION, Decoder, encode
-from app.errors import TtbotError
+from ttbot.bus.messages import TOPICS, Message
+from ttbot.bus.wire import SCHEMA_VERSION, Decoder, encode
+from ttbot.errors import TtbotError
 
 PROFILE = "ttbot"
 METADATA = "ttbot"  # the metadata record's name: {"schema_version": "1"}

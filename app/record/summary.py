@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.bus.messages import (
+from ttbot.bus.messages import (
     ArmCommand,
     ArmState,
     BallObservation,
@@ -18,7 +18,7 @@ from app.bus.messages import (
     SimEvent,
     Vec3,
 )
-from app.strategy.carried import CarriedPlans
+from ttbot.strategy.carried import CarriedPlans
 
 SILENT_S = 0.02  # a gap between two arm states sent longer than this (five servo periods): the servo silent [s]
 HIT_NEAR_S = 0.05  # a robot hit this close to a silence was played through it [s]

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from app.config.sections import PathsConfig
-from app.errors import ConfigError
-from app.physics.model import BallState
+from ttbot.config.sections import PathsConfig
+from ttbot.errors import ConfigError
+from ttbot.physics.model import BallState
 
 SHARED_DATA_ENV = "TTBOT_SHARED_DATA"
 

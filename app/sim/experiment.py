@@ -12,14 +12,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.config.sections import Config
-from app.physics.model import BallState, PhysicsParams
-from app.sim.ball_states import BallStates
-from app.sim.world import World
-from app.strategy.learning import Learner
-from app.strategy.memory import Memory
-from app.strategy.planner import Planner, Refusal, as_planned
-from app.tracking.filter import BallTracker
+from ttbot.config.sections import Config
+from ttbot.physics.model import BallState, PhysicsParams
+from ttbot.sim.ball_states import BallStates
+from ttbot.sim.world import World
+from ttbot.strategy.learning import Learner
+from ttbot.strategy.memory import Memory
+from ttbot.strategy.planner import Planner, Refusal, as_planned
+from ttbot.tracking.filter import BallTracker
 
 
 @dataclass

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.arm.kinematics import ArmModel
-from app.config.sections import Config
-from app.physics.model import BallState
-from app.sim.ball_states import load_ball_states, shared_data_dir
-from app.sim.stub import reachable_serves
-from app.sim.world import true_physics
-from app.strategy.planner import Planner, Refusal, as_planned
+from ttbot.arm.kinematics import ArmModel
+from ttbot.config.sections import Config
+from ttbot.physics.model import BallState
+from ttbot.sim.ball_states import load_ball_states, shared_data_dir
+from ttbot.sim.stub import reachable_serves
+from ttbot.sim.world import true_physics
+from ttbot.strategy.planner import Planner, Refusal, as_planned
 
 
 def opponent_balls(cfg: Config, arm: ArmModel, rng: np.random.Generator) -> list[BallState]:

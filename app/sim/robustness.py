@@ -16,7 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from app.sim.world import WorldConfig
+from ttbot.sim.world import WorldConfig
 
 DRAG_RANGE = (0.7, 1.3)
 RESTITUTION_RANGE = (0.9, 1.1)

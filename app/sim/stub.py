@@ -28,17 +28,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.arm.kinematics import ArmModel
-from app.arm.strike import face_centre, plan_strike
-from app.bus.messages import ArmState, Message, SimEvent, SimTruth
-from app.errors import PlanningRefusal
-from app.frames import Transform
-from app.physics.model import BallState, PhysicsParams
-from app.physics.racket import RacketCommand, hit
-from app.physics.trajectory import Stop, fly
-from app.schema import param
-from app.sim.racket_track import Racket, RacketTrack
-from app.strategy.region import CID_MIN, LandingRegion
+from ttbot.arm.kinematics import ArmModel
+from ttbot.arm.strike import face_centre, plan_strike
+from ttbot.bus.messages import ArmState, Message, SimEvent, SimTruth
+from ttbot.errors import PlanningRefusal
+from ttbot.frames import Transform
+from ttbot.physics.model import BallState, PhysicsParams
+from ttbot.physics.racket import RacketCommand, hit
+from ttbot.physics.trajectory import Stop, fly
+from ttbot.schema import param
+from ttbot.sim.racket_track import Racket, RacketTrack
+from ttbot.strategy.region import CID_MIN, LandingRegion
 
 MAX_BOUNCES = 8  # a step's flight never ends on a bounce count: the referee decides
 DEAD_BALL_S = 0.3  # a ball out of play is still seen this long before the rally ends [s]

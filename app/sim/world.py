@@ -17,14 +17,14 @@ from typing import Literal
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from app.physics.model import BallState, PhysicsParams
-from app.physics.prediction import landing, plane_crossing
-from app.physics.racket import RacketCommand, hit
-from app.physics.trajectory import Stop, fly
-from app.schema import param
-from app.strategy.learning import Law
-from app.tracking.filter import BallTracker
-from app.tracking.hitting import predict_hit
+from ttbot.physics.model import BallState, PhysicsParams
+from ttbot.physics.prediction import landing, plane_crossing
+from ttbot.physics.racket import RacketCommand, hit
+from ttbot.physics.trajectory import Stop, fly
+from ttbot.schema import param
+from ttbot.strategy.learning import Law
+from ttbot.tracking.filter import BallTracker
+from ttbot.tracking.hitting import predict_hit
 
 
 @dataclass(frozen=True)

@@ -14,10 +14,10 @@ from typing import Literal
 
 import numpy as np
 
-from app.errors import SchemaError
-from app.frames import Transform
-from app.schema import param
-from app.strategy.region import CID_MIN, LandingRegion
+from ttbot.errors import SchemaError
+from ttbot.frames import Transform
+from ttbot.schema import param
+from ttbot.strategy.region import CID_MIN, LandingRegion
 
 Selection = Literal["paper", "random_contour", "far_from_opponent"]
 

@@ -34,9 +34,9 @@ from typing import Literal
 
 import numpy as np
 
-from app.schema import param
-from app.strategy.dwa import DwaEstimator, DwaSettings, Estimate
-from app.strategy.memory import Memory, ReturnRecord
+from ttbot.schema import param
+from ttbot.strategy.dwa import DwaEstimator, DwaSettings, Estimate
+from ttbot.strategy.memory import Memory, ReturnRecord
 
 Law = Literal["none", "y", "xy", "full"]
 BASE_FEATURES = ("p_x", "p_z", "v_x", "v_y", "v_z", "target_x", "target_y")

@@ -15,27 +15,27 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from app.errors import PlanningRefusal
-from app.frames import Transform
-from app.physics.ballistics import ReturnSolution, solve_return
-from app.physics.model import BallState, PhysicsParams
-from app.physics.prediction import landing
-from app.physics.racket import RacketCommand, RacketFit, hit, solve_racket
-from app.schema import param
-from app.strategy.designation import (
+from ttbot.errors import PlanningRefusal
+from ttbot.frames import Transform
+from ttbot.physics.ballistics import ReturnSolution, solve_return
+from ttbot.physics.model import BallState, PhysicsParams
+from ttbot.physics.prediction import landing
+from ttbot.physics.racket import RacketCommand, RacketFit, hit, solve_racket
+from ttbot.schema import param
+from ttbot.strategy.designation import (
     CompetitiveConfig,
     DesignationConfig,
     IndexSchedule,
     designate,
     to_world,
 )
-from app.strategy.dwa import Estimate
-from app.strategy.learning import Corrector, Learner, LearningConfig, query
-from app.strategy.memory import ReturnRecord
-from app.strategy.region import CID_MIN, LandingRegion, RegionConfig
+from ttbot.strategy.dwa import Estimate
+from ttbot.strategy.learning import Corrector, Learner, LearningConfig, query
+from ttbot.strategy.memory import ReturnRecord
+from ttbot.strategy.region import CID_MIN, LandingRegion, RegionConfig
 
 if TYPE_CHECKING:
-    from app.config.sections import ModeConfig
+    from ttbot.config.sections import ModeConfig
 
 # V_out depends on the outgoing spin (through R_h), which depends on V_out: a fixed point;
 # the correction is computed on the settled solution, then the spin settled again around it (a second

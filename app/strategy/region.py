@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.errors import PlanningRefusal, SchemaError
-from app.schema import param
+from ttbot.errors import PlanningRefusal, SchemaError
+from ttbot.schema import param
 
 CID_MIN = math.exp(-1.0)  # Cid at P_OO
 

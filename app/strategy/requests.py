@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from app.bus.messages import PlanReply, PlanRequest
-from app.config.sections import ModeConfig
-from app.physics.model import BallState
-from app.strategy.carried import CarriedPlans
-from app.strategy.planner import Plan, Planner, Refusal, as_planned
+from ttbot.bus.messages import PlanReply, PlanRequest
+from ttbot.config.sections import ModeConfig
+from ttbot.physics.model import BallState
+from ttbot.strategy.carried import CarriedPlans
+from ttbot.strategy.planner import Plan, Planner, Refusal, as_planned
 
 
 def _vec(a) -> tuple[float, float, float]:

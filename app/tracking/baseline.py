@@ -13,9 +13,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from app.physics.model import BallState, PhysicsParams
-from app.physics.prediction import plane_crossing
-from app.physics.table import contact_z
+from ttbot.physics.model import BallState, PhysicsParams
+from ttbot.physics.prediction import plane_crossing
+from ttbot.physics.table import contact_z
 
 BOUNCE_ZONE_M = 0.03  # a low point this close to the contact height is a bounce [m]
 MIN_POINTS = 4

@@ -21,12 +21,12 @@ from typing import Literal
 
 import numpy as np
 
-from app.physics.model import PhysicsParams
-from app.tracking.baseline import PolynomialBaseline
-from app.tracking.contacts import find_contacts
-from app.tracking.filter import BallTracker, TrackerConfig
-from app.tracking.hitting import predict_hit
-from app.tracking.recorded import Recorded
+from ttbot.physics.model import PhysicsParams
+from ttbot.tracking.baseline import PolynomialBaseline
+from ttbot.tracking.contacts import find_contacts
+from ttbot.tracking.filter import BallTracker, TrackerConfig
+from ttbot.tracking.hitting import predict_hit
+from ttbot.tracking.recorded import Recorded
 
 Predictor = Literal["tracker", "baseline"]
 MIN_HISTORY = 6  # samples seen before a horizon is scored

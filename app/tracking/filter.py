@@ -24,11 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.physics.flight import Coefficients, rk4_step
-from app.physics.model import BallState, PhysicsParams
-from app.physics.table import contact_gap
-from app.physics.trajectory import Stop, fly
-from app.schema import param
+from ttbot.physics.flight import Coefficients, rk4_step
+from ttbot.physics.model import BallState, PhysicsParams
+from ttbot.physics.table import contact_gap
+from ttbot.physics.trajectory import Stop, fly
+from ttbot.schema import param
 
 FD_STEP = np.array([1e-4] * 3 + [1e-3] * 3 + [1e-1] * 3)  # finite-difference steps across a bounce
 MAX_SPEED_MPS = 40.0  # faster than any ball is hit (the record smash: 31 m/s): the estimate has diverged

@@ -21,10 +21,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from app.physics.model import PhysicsParams
-from app.physics.trajectory import sample_batch
-from app.tracking.contacts import find_contacts
-from app.tracking.recorded import Recorded
+from ttbot.physics.model import PhysicsParams
+from ttbot.physics.trajectory import sample_batch
+from ttbot.tracking.contacts import find_contacts
+from ttbot.tracking.recorded import Recorded
 
 # name -> (lower, upper) bound of a constant the fit may free
 BOUNDS = {

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.physics.prediction import plane_crossing
-from app.tracking.filter import BallTracker
+from ttbot.physics.prediction import plane_crossing
+from ttbot.tracking.filter import BallTracker
 
 
 @dataclass(frozen=True)

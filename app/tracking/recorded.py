@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.errors import ConfigError
+from ttbot.errors import ConfigError
 
 TIME_NAMES = ("t", "timestamp", "time")
 ROOM_M = 20.0  # |x|, |y|, |z| beyond this is not a ball in the room [m]

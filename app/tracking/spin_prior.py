@@ -24,10 +24,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from app.physics.model import PhysicsParams
-from app.tracking.evaluation import evaluate_flight
-from app.tracking.filter import TrackerConfig
-from app.tracking.recorded import Recorded
+from ttbot.physics.model import PhysicsParams
+from ttbot.tracking.evaluation import evaluate_flight
+from ttbot.tracking.filter import TrackerConfig
+from ttbot.tracking.recorded import Recorded
 
 CANDIDATES_RADPS = (50.0, 100.0, 200.0, 350.0, 500.0)
 HORIZON_S = 0.2  # the horizon the set-up's targets are stated at

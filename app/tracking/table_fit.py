@@ -19,9 +19,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from app.physics.model import TableParams
-from app.tracking.contacts import Contact, find_contacts
-from app.tracking.recorded import Recorded
+from ttbot.physics.model import TableParams
+from ttbot.tracking.contacts import Contact, find_contacts
+from ttbot.tracking.recorded import Recorded
 
 REJECT_MAD = 3.5  # robust standard deviations from the fit beyond which a contact is an outlier
 MAD_SIGMA = 1.4826  # a normal distribution's standard deviation per median absolute deviation

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.bus.messages import BallLanding, BallObservation, BallPrediction, BallTrack, Message
-from app.config.sections import HittingConfig
-from app.physics.model import PhysicsParams
-from app.tracking.filter import BallTracker, TrackerConfig
-from app.tracking.hitting import predict_hit
+from ttbot.bus.messages import BallLanding, BallObservation, BallPrediction, BallTrack, Message
+from ttbot.config.sections import HittingConfig
+from ttbot.physics.model import PhysicsParams
+from ttbot.tracking.filter import BallTracker, TrackerConfig
+from ttbot.tracking.hitting import predict_hit
 
 
 class BallWatch:

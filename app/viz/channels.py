@@ -10,7 +10,7 @@ from __future__ import annotations
 import foxglove
 from foxglove.channels import LogChannel, SceneUpdateChannel
 
-from app.viz.scene import Payload
+from ttbot.viz.scene import Payload
 
 
 class ViewChannels:

@@ -6,8 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from ipaddress import ip_address
 
-from app.errors import SchemaError
-from app.schema import param
+from ttbot.errors import SchemaError
+from ttbot.schema import param
 
 LOOPBACK_NAMES = {"localhost"}
 

@@ -13,7 +13,7 @@ import json
 
 import foxglove.layouts as fl
 
-from app.viz.scene import LOG_TOPIC, SCENE_TOPICS, WORLD
+from ttbot.viz.scene import LOG_TOPIC, SCENE_TOPICS, WORLD
 
 LATENCY_CAUSES = ("plan", "correction", "servo_correction")
 

@@ -52,8 +52,8 @@ from foxglove.messages import (
 )
 from scipy.spatial.transform import Rotation
 
-from app.arm.kinematics import ArmModel
-from app.bus.messages import (
+from ttbot.arm.kinematics import ArmModel
+from ttbot.bus.messages import (
     ArmCommand,
     ArmState,
     BallLanding,
@@ -66,12 +66,12 @@ from app.bus.messages import (
     SimEvent,
     SimTruth,
 )
-from app.frames import Transform
-from app.physics.model import TableParams
-from app.record.summary import ReturnTargets
-from app.strategy.designation import to_world
-from app.strategy.region import LandingRegion
-from app.viz.config import ViewerConfig
+from ttbot.frames import Transform
+from ttbot.physics.model import TableParams
+from ttbot.record.summary import ReturnTargets
+from ttbot.strategy.designation import to_world
+from ttbot.strategy.region import LandingRegion
+from ttbot.viz.config import ViewerConfig
 
 Payload = SceneUpdate | Log | dict
 Out = list[tuple[str, Payload]]

@@ -6,7 +6,7 @@ from __future__ import annotations
 import configparser
 from pathlib import Path
 
-from app.config import config_dir
+from ttbot.config import config_dir
 
 OPTIONAL = ("1003", "1016", "605A", "6065", "6080", "6085", "60C2", "60C5", "6502")
 

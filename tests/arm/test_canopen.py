@@ -14,13 +14,13 @@ import can
 import numpy as np
 import pytest
 
-from app.arm.kinematics import ArmModel
-from app.arm.servo_link import MAX_FRAMES_PER_CYCLE, ServoLink
-from app.arm.sim_drives import DriveBank
-from app.arm.strike import plan_strike
-from app.clock import Clock
-from app.config import config_dir
-from app.errors import DeviceError
+from ttbot.arm.kinematics import ArmModel
+from ttbot.arm.servo_link import MAX_FRAMES_PER_CYCLE, ServoLink
+from ttbot.arm.sim_drives import DriveBank
+from ttbot.arm.strike import plan_strike
+from ttbot.clock import Clock
+from ttbot.config import config_dir
+from ttbot.errors import DeviceError
 
 CHANNELS = itertools.count()
 

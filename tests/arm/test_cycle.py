@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from app.arm.cycle import MAX_GAP_PERIODS, cycle_time
+from ttbot.arm.cycle import MAX_GAP_PERIODS, cycle_time
 
 H = 0.004
 

@@ -11,14 +11,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.arm.kinematics import ArmModel
-from app.arm.servo_link import ServoLink
-from app.arm.strike import face_centre, plan_strike
-from app.bus.messages import ArmCommand, ArmLease
-from app.config import config_dir
-from app.errors import DeviceError
-from services.arm import ArmNode
 from tests.arm import eds_variants
+from ttbot.arm.kinematics import ArmModel
+from ttbot.arm.servo_link import ServoLink
+from ttbot.arm.strike import face_centre, plan_strike
+from ttbot.bus.messages import ArmCommand, ArmLease
+from ttbot.config import config_dir
+from ttbot.errors import DeviceError
+from ttbot.services.arm import ArmNode
 
 CHANNELS = itertools.count()
 BALL = np.array([0.45, -1.2, 0.35])

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.arm.kinematics import ArmModel
-from app.config import config_dir
+from ttbot.arm.kinematics import ArmModel
+from ttbot.config import config_dir
 
 
 @pytest.fixture(scope="module")

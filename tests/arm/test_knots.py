@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.arm.knots import Trajectory
-from app.bus.messages import ArmCommand
+from ttbot.arm.knots import Trajectory
+from ttbot.bus.messages import ArmCommand
 
 
 def test_the_setpoint_interpolates_between_knots_and_holds_outside():

@@ -8,10 +8,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from app.arm.kinematics import ArmModel
-from app.arm.posture import penalty, search
-from app.config import config_dir
-from tools.cli import main
+from ttbot.arm.kinematics import ArmModel
+from ttbot.arm.posture import penalty, search
+from ttbot.config import config_dir
+from ttbot.tools.cli import main
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.arm.safety import SafetyLimiter
+from ttbot.arm.safety import SafetyLimiter
 
 Q_MIN, Q_MAX = np.full(2, -1.0), np.full(2, 1.0)
 DQ_MAX, DDQ_MAX, DT = np.full(2, 2.0), np.full(2, 50.0), 0.004

@@ -9,12 +9,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.arm.kinematics import ArmModel
-from app.arm.knots import Trajectory
-from app.arm.servo_correction import CorrectedStroke
-from app.arm.strike import face_centre, plan_strike
-from app.bus.messages import ArmCommand, BallPrediction
-from app.config import config_dir
+from ttbot.arm.kinematics import ArmModel
+from ttbot.arm.knots import Trajectory
+from ttbot.arm.servo_correction import CorrectedStroke
+from ttbot.arm.strike import face_centre, plan_strike
+from ttbot.bus.messages import ArmCommand, BallPrediction
+from ttbot.config import config_dir
 
 PERIOD = 0.004
 BALL = np.array([0.45, -1.2, 0.35])

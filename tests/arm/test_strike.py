@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.arm.kinematics import ArmModel
-from app.arm.strike import plan_strike
-from app.config import config_dir
-from app.errors import PlanningRefusal
+from ttbot.arm.kinematics import ArmModel
+from ttbot.arm.strike import plan_strike
+from ttbot.config import config_dir
+from ttbot.errors import PlanningRefusal
 
 CENTRE = np.array([0.45, -1.2, 0.35])
 NORMAL = np.array([0.0, 0.95, 0.3]) / np.linalg.norm([0.0, 0.95, 0.3])
@@ -91,7 +91,7 @@ def test_a_stroke_too_hard_for_the_drives_is_refused(arm, monkeypatch):
 
 
 def test_a_joint_hitting_near_the_end_of_its_range_brakes_harder_than_the_others(arm):
-    from app.arm.strike import BRAKE_DURATIONS_S, Quintic, _follow_through
+    from ttbot.arm.strike import BRAKE_DURATIONS_S, Quintic, _follow_through
 
     q_hit, dq_hit = arm.q_wait.copy(), np.full(7, 0.5)
     q_hit[3], dq_hit[3] = arm.q_max[3] - 0.09, 3.0  # 0.08 s of braking at 3 rad/s would take it 0.12 rad

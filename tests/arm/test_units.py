@@ -11,10 +11,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.arm.kinematics import ArmModel
-from app.arm.servo_link import ServoLink
-from app.arm.units import JointUnits
-from app.config import config_dir
+from ttbot.arm.kinematics import ArmModel
+from ttbot.arm.servo_link import ServoLink
+from ttbot.arm.units import JointUnits
+from ttbot.config import config_dir
 
 CHANNELS = itertools.count()
 

@@ -9,13 +9,13 @@ from dataclasses import fields, replace
 import msgpack
 import pytest
 
-from app.bus.meaning import EdgeLimits, JointRanges, MeaningCheck
-from app.bus.messages import TOPICS, BallObservation, PlanRequest
-from app.bus.wire import Decoder, encode
-from app.config.edge import edge_check
-from services.fsm import FsmNode
-from services.tracker import TrackerNode
 from tests.fuzz_messages import Edge, forged, samples
+from ttbot.bus.meaning import EdgeLimits, JointRanges, MeaningCheck
+from ttbot.bus.messages import TOPICS, BallObservation, PlanRequest
+from ttbot.bus.wire import Decoder, encode
+from ttbot.config.edge import edge_check
+from ttbot.services.fsm import FsmNode
+from ttbot.services.tracker import TrackerNode
 
 NOW = 100_000.0
 SAMPLES = samples(NOW)

@@ -8,7 +8,7 @@ import msgpack
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from app.bus.messages import (
+from ttbot.bus.messages import (
     TOPICS,
     ArmCommand,
     ArmLease,
@@ -25,9 +25,9 @@ from app.bus.messages import (
     SimEvent,
     SimTruth,
 )
-from app.bus.wire import SCHEMA_VERSION, Decoder, encode, stamp
-from app.errors import SchemaError
-from app.schema import build, checked_build
+from ttbot.bus.wire import SCHEMA_VERSION, Decoder, encode, stamp
+from ttbot.errors import SchemaError
+from ttbot.schema import build, checked_build
 
 PREDICTION = BallPrediction(
     t=10.0,

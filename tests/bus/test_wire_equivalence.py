@@ -17,13 +17,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from app.bus.messages import TOPICS, BallObservation, Heartbeat, Message
-from app.bus.wire import SCHEMA_VERSION, Decoder, checked_decode, encode, encode_stamped, stamp
-from app.config import load_config
-from app.config.edge import edge_check
-from app.errors import SchemaError
-from app.schema import build, param, to_plain, wire_struct
 from tests.fuzz_messages import Mutator, body_of, frames_of, samples
+from ttbot.bus.messages import TOPICS, BallObservation, Heartbeat, Message
+from ttbot.bus.wire import SCHEMA_VERSION, Decoder, checked_decode, encode, encode_stamped, stamp
+from ttbot.config import load_config
+from ttbot.config.edge import edge_check
+from ttbot.errors import SchemaError
+from ttbot.schema import build, param, to_plain, wire_struct
 
 T0 = 1.0e6  # the receiver's clock [s]
 CHECK = edge_check(load_config(), list(TOPICS))  # with the arm's joint ranges, as the services check

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from app.config import config_dir, load_config
-from app.config.loader import parse_set
-from app.errors import ConfigError
+from ttbot.config import config_dir, load_config
+from ttbot.config.loader import parse_set
+from ttbot.errors import ConfigError
 
 
 def write(tmp_path: Path, text: str, name: str = "overlay.toml") -> Path:

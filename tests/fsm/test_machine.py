@@ -7,12 +7,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.arm.kinematics import ArmModel
-from app.bus.messages import ArmCommand, ArmLease, ArmState, BallPrediction, FsmState, PlanReply, PlanRequest
-from app.config.loader import config_dir
-from app.fsm.machine import RobotFsm
-from app.physics.model import BallState
-from app.strategy.planner import Plan, Planner
+from ttbot.arm.kinematics import ArmModel
+from ttbot.bus.messages import ArmCommand, ArmLease, ArmState, BallPrediction, FsmState, PlanReply, PlanRequest
+from ttbot.config.loader import config_dir
+from ttbot.fsm.machine import RobotFsm
+from ttbot.physics.model import BallState
+from ttbot.strategy.planner import Plan, Planner
 
 T0 = 1000.0
 V_IN = (0.3, -4.5, 1.2)

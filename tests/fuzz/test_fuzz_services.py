@@ -19,16 +19,16 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app.bus.messages import PlanRequest
-from app.config import Config, load_config
-from services.capture import CaptureNode
-from services.fsm import FsmNode
-from services.recorder import RecorderNode
-from services.runtime import Node
-from services.sim import SimNode
-from services.strategy import StrategyNode
-from services.tracker import TrackerNode
 from tests.fuzz_messages import Edge, Mutator, frames_of, hypothesis_bodies
+from ttbot.bus.messages import PlanRequest
+from ttbot.config import Config, load_config
+from ttbot.services.capture import CaptureNode
+from ttbot.services.fsm import FsmNode
+from ttbot.services.recorder import RecorderNode
+from ttbot.services.runtime import Node
+from ttbot.services.sim import SimNode
+from ttbot.services.strategy import StrategyNode
+from ttbot.services.tracker import TrackerNode
 
 MESSAGES = int(os.environ.get("TTBOT_FUZZ_MESSAGES", "100000"))
 T0 = 1.0e6  # the receiver's clock at the start [s]

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from app.perception.camera import Camera, read_calibration
-from app.perception.chessboard import render_board
-from tools.cli import main
+from ttbot.perception.camera import Camera, read_calibration
+from ttbot.perception.chessboard import render_board
+from ttbot.tools.cli import main
 
 INNER = (9, 6)
 

@@ -8,12 +8,12 @@ import cv2
 import numpy as np
 import pytest
 
-from app.perception.camera import Camera, read_calibration, write_calibration
-from app.perception.detect import BallDetector
-from app.perception.render import Renderer
-from app.perception.triangulate import pair_by_time, triangulate
-from app.physics.model import BallState
-from app.physics.trajectory import Stop, fly
+from ttbot.perception.camera import Camera, read_calibration, write_calibration
+from ttbot.perception.detect import BallDetector
+from ttbot.perception.render import Renderer
+from ttbot.perception.triangulate import pair_by_time, triangulate
+from ttbot.physics.model import BallState
+from ttbot.physics.trajectory import Stop, fly
 
 RATE_HZ = 200.0
 
@@ -137,8 +137,8 @@ def test_an_opencv_calibration_file_overrides_the_intrinsics(cfg, tmp_path):
 
 
 def test_frame_sources_replay_a_video_file_and_render_the_simulated_ball(cfg, tmp_path):
-    from app.errors import DeviceError
-    from app.perception.sources import SyntheticSource, open_source
+    from ttbot.errors import DeviceError
+    from ttbot.perception.sources import SyntheticSource, open_source
 
     cam = Camera.of("ca", cfg.cameras["ca"])
     renderer = Renderer(cam, cfg.perception.render, 0.02, 0.001)

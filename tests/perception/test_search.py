@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.config.loader import config_dir
-from app.perception.camera import Camera
-from app.perception.search import BallInView, PairOfFlight
+from ttbot.config.loader import config_dir
+from ttbot.perception.camera import Camera
+from ttbot.perception.search import BallInView, PairOfFlight
 
 
 @pytest.fixture

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.errors import PlanningRefusal
-from app.physics.ballistics import solve_return
-from app.physics.model import BallState
-from app.physics.prediction import landing
+from ttbot.errors import PlanningRefusal
+from ttbot.physics.ballistics import solve_return
+from ttbot.physics.model import BallState
+from ttbot.physics.prediction import landing
 
 
 def land(p_hit, v_out, w_out, physics):

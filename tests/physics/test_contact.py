@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.physics.contact import ROLLING_ALPHA, impact
-from app.physics.table import bounce
+from ttbot.physics.contact import ROLLING_ALPHA, impact
+from ttbot.physics.table import bounce
 
 UP = np.array([0.0, 0.0, 1.0])
 

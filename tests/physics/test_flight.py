@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from app.physics.flight import Coefficients, components, rk4_step, state_of
-from app.physics.model import BallState
-from app.physics.prediction import landing, plane_crossing
-from app.physics.trajectory import END_CODES, Stop, cross_plane_batch, fly
-from app.sim.ball_states import load_ball_states
+from ttbot.physics.flight import Coefficients, components, rk4_step, state_of
+from ttbot.physics.model import BallState
+from ttbot.physics.prediction import landing, plane_crossing
+from ttbot.physics.trajectory import END_CODES, Stop, cross_plane_batch, fly
+from ttbot.sim.ball_states import load_ball_states
 
 
 def fly_for(state: BallState, duration_s: float, ball, dt_s: float) -> BallState:

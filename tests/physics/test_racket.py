@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.errors import PlanningRefusal
-from app.physics.model import BallState
-from app.physics.prediction import landing
-from app.physics.racket import RacketCommand, hit, solve_racket
+from ttbot.errors import PlanningRefusal
+from ttbot.physics.model import BallState
+from ttbot.physics.prediction import landing
+from ttbot.physics.racket import RacketCommand, hit, solve_racket
 
 
 def incoming(rng):
@@ -43,7 +43,7 @@ def test_forward_then_inverse_recovers_the_racket(cfg):
 
 
 def test_a_warm_start_solves_a_nearby_problem_without_finite_differences(cfg, monkeypatch):
-    import app.physics.racket as racket_module
+    import ttbot.physics.racket as racket_module
 
     rng = np.random.default_rng(3)
     v_in, w_in = incoming(rng)

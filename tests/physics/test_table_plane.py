@@ -8,11 +8,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.physics.ballistics import solve_return
-from app.physics.flight import Coefficients, lift_factor
-from app.physics.model import BallState
-from app.physics.table import contact_z, normal
-from app.physics.trajectory import Stop, cross_plane_batch, fly, sample_batch
+from ttbot.physics.ballistics import solve_return
+from ttbot.physics.flight import Coefficients, lift_factor
+from ttbot.physics.model import BallState
+from ttbot.physics.table import contact_z, normal
+from ttbot.physics.trajectory import Stop, cross_plane_batch, fly, sample_batch
 
 
 def with_table(cfg, **kw):

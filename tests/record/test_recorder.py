@@ -14,13 +14,13 @@ from pathlib import Path
 import pytest
 import zmq
 
-from app.bus.messages import Heartbeat, SimTruth
-from app.bus.wire import encode
-from app.record.recover import recover
-from app.record.session import read_complete, session_files
-from services.recorder import RecorderNode
-from services.transport import Publisher, Subscriber, endpoint
-from tools.cli import main
+from ttbot.bus.messages import Heartbeat, SimTruth
+from ttbot.bus.wire import encode
+from ttbot.record.recover import recover
+from ttbot.record.session import read_complete, session_files
+from ttbot.services.recorder import RecorderNode
+from ttbot.services.transport import Publisher, Subscriber, endpoint
+from ttbot.tools.cli import main
 
 TRUTH = SimTruth(t=1.0, ball_id=1, p=(0.1, 0.2, 0.3), v=(1.0, -5.0, 0.5), w=(0.0, 100.0, 0.0))
 BODY = encode(TRUTH)[1]
@@ -82,7 +82,7 @@ def test_the_recorder_service_on_a_file_it_cannot_grow_publishes_a_fault_and_sta
     sets = [f'bus.runtime_dir="{runtime}"', 'recorder.services=["sim"]', f'recorder.file="{tmp_path / "s.mcap"}"']
     sets.append("bus.curve_ipc=false")  # this test's own publisher and subscriber hold no keys
     assert main(["keys", "init", *[a for s in sets for a in ("--set", s)]]) == 0  # the control socket's (status)
-    argv = [sys.executable, "-m", "tools.cli", "service", "recorder"] + [a for s in sets for a in ("--set", s)]
+    argv = [sys.executable, "-m", "ttbot.tools.cli", "service", "recorder"] + [a for s in sets for a in ("--set", s)]
     bus = replace(cfg.bus, runtime_dir=str(runtime))
     ctx = zmq.Context()
     pub = Publisher(ctx, endpoint(bus.endpoints["sim"], bus), "sim", 10000)

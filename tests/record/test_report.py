@@ -14,11 +14,11 @@ from pathlib import Path
 import matplotlib.image
 import pytest
 
-from app.bus.messages import ArmCommand, ArmState, FsmState, Heartbeat, PlanReply, SimEvent
-from app.record.report import build
-from app.record.session import SessionWriter, read_complete
-from tools import report_check
-from tools.report_cmd import write_report
+from ttbot.bus.messages import ArmCommand, ArmState, FsmState, Heartbeat, PlanReply, SimEvent
+from ttbot.record.report import build
+from ttbot.record.session import SessionWriter, read_complete
+from ttbot.tools import report_check
+from ttbot.tools.report_cmd import write_report
 
 REQUIRED = os.environ.get("REPORT_CHECK_REQUIRED") == "1"  # make report-check: no skipping
 

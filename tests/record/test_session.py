@@ -14,9 +14,9 @@ import msgpack
 import pytest
 from mcap.reader import make_reader
 
-from app.bus.messages import BallObservation
-from app.record.recover import recover
-from app.record.session import RecordingError, SessionReader, SessionWriter, read_complete, session_files
+from ttbot.bus.messages import BallObservation
+from ttbot.record.recover import recover
+from ttbot.record.session import RecordingError, SessionReader, SessionWriter, read_complete, session_files
 
 
 def obs(i: int) -> BallObservation:
@@ -60,8 +60,8 @@ def test_a_second_writer_on_the_same_name_opens_a_new_file_and_the_session_lists
 KILLED = """
 import sys, time
 from pathlib import Path
-from app.bus.messages import BallObservation
-from app.record.session import SessionWriter
+from ttbot.bus.messages import BallObservation
+from ttbot.record.session import SessionWriter
 w = SessionWriter(Path({path!r}), 4096)
 i = 0
 while True:

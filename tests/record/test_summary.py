@@ -6,8 +6,8 @@ from dataclasses import replace
 
 import pytest
 
-from app.bus.messages import ArmCommand, ArmState, BallObservation, BallPrediction, Heartbeat, PlanReply, SimEvent
-from app.record.summary import summarise
+from ttbot.bus.messages import ArmCommand, ArmState, BallObservation, BallPrediction, Heartbeat, PlanReply, SimEvent
+from ttbot.record.summary import summarise
 
 
 def event(t: float, kind: str, **kw) -> SimEvent:

@@ -9,11 +9,11 @@ from dataclasses import replace
 
 import pytest
 
-from app.config import Config
-from services.auth import create_keys
-from services.registry import key_names
-from services.runtime import Service
-from services.transport import keys_dir
+from ttbot.config import Config
+from ttbot.services.auth import create_keys
+from ttbot.services.registry import key_names
+from ttbot.services.runtime import Service
+from ttbot.services.transport import keys_dir
 
 
 @pytest.fixture
@@ -26,7 +26,7 @@ def bus_cfg(cfg: Config, tmp_path) -> Config:
 
 def secured(ctx, bus, own: str):
     """The policy of the key pair `own` (close() it before ctx.term(): it may run a ZAP thread in ctx)."""
-    from services.transport import Security
+    from ttbot.services.transport import Security
 
     return Security.of(bus, own)
 

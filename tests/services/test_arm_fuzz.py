@@ -15,10 +15,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app.arm import cia402
-from app.arm.cycle import cycle_time
-from app.bus.messages import ArmCommand, ArmLease, BallPrediction
-from services.arm import ArmNode
+from ttbot.arm import cia402
+from ttbot.arm.cycle import cycle_time
+from ttbot.bus.messages import ArmCommand, ArmLease, BallPrediction
+from ttbot.services.arm import ArmNode
 
 CHANNELS = itertools.count()
 EXTREME = st.sampled_from([0.0, -0.0, 1e300, -1e300, 5e-324, 1e-9, 3.0, -3.0, 1e150, 7.0, 0.5, -0.5])

@@ -11,10 +11,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.arm.knots import Trajectory
-from app.arm.strike import face_centre, plan_strike
-from app.bus.messages import ArmCommand, ArmLease, ArmState, BallPrediction
-from services.arm import ArmNode
+from ttbot.arm.knots import Trajectory
+from ttbot.arm.strike import face_centre, plan_strike
+from ttbot.bus.messages import ArmCommand, ArmLease, ArmState, BallPrediction
+from ttbot.services.arm import ArmNode
 
 CHANNELS = itertools.count()
 BALL = np.array([0.45, -1.2, 0.35])

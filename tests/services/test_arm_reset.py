@@ -8,10 +8,10 @@ import itertools
 import time
 from dataclasses import replace
 
-from services.arm import ArmNode
-from services.runtime import Service
 from tests.services.conftest import run_with
-from tools.cli import main
+from ttbot.services.arm import ArmNode
+from ttbot.services.runtime import Service
+from ttbot.tools.cli import main
 
 CHANNELS = itertools.count()
 

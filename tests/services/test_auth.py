@@ -14,13 +14,13 @@ from dataclasses import replace
 import pytest
 import zmq
 
-from app.bus.messages import ArmCommand, BallObservation
-from app.bus.wire import encode
-from app.errors import TtbotError
-from services.auth import KeyRing, check_private, create_keys
-from services.runtime import Node, Service
-from services.transport import Publisher, Security, Subscriber, bind, endpoint, keys_dir, runtime_dir
 from tests.services.conftest import run_with, secured
+from ttbot.bus.messages import ArmCommand, BallObservation
+from ttbot.bus.wire import encode
+from ttbot.errors import TtbotError
+from ttbot.services.auth import KeyRing, check_private, create_keys
+from ttbot.services.runtime import Node, Service
+from ttbot.services.transport import Publisher, Security, Subscriber, bind, endpoint, keys_dir, runtime_dir
 
 OBS = BallObservation(t=1.0, p=(0.0, 1.0, 0.3), cameras=("ca", "cb"), residual_px=0.2, t_capture=1.0)
 
@@ -270,7 +270,7 @@ def test_keys_are_made_in_a_private_folder_with_private_secret_files(tmp_path):
 
 HOLDER = """
 import sys, time, zmq
-from services.transport import Publisher
+from ttbot.services.transport import Publisher
 ctx = zmq.Context()
 pub = Publisher(ctx, sys.argv[1], "fsm", 10)
 print("bound", flush=True)
@@ -324,7 +324,7 @@ def test_a_service_refuses_to_start_on_a_taken_endpoint_with_one_line(bus_cfg, t
     try:
         assert holder.stdout.readline().strip() == "bound"
         result = subprocess.run(
-            [sys.executable, "-m", "tools.cli", "service", "tracker", "--set", runtime],
+            [sys.executable, "-m", "ttbot.tools.cli", "service", "tracker", "--set", runtime],
             capture_output=True, text=True, timeout=120,
         )  # fmt: skip
     finally:

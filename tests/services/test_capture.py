@@ -9,8 +9,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.bus.messages import BallObservation, SimTruth
-from services.capture import CaptureNode
+from ttbot.bus.messages import BallObservation, SimTruth
+from ttbot.services.capture import CaptureNode
 
 PERIOD = 0.005
 

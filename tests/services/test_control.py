@@ -11,11 +11,11 @@ import time
 import msgpack
 import pytest
 
-from app.errors import TtbotError
-from services.control import decode_request, encode_reply, encode_request, request
-from services.runtime import Node, Service
 from tests.services.conftest import run_with
-from tools.service_cmd import UP_FILE, expected_services
+from ttbot.errors import TtbotError
+from ttbot.services.control import decode_request, encode_reply, encode_request, request
+from ttbot.services.runtime import Node, Service
+from ttbot.tools.service_cmd import UP_FILE, expected_services
 
 
 @pytest.mark.parametrize(
@@ -72,7 +72,7 @@ class Echo(Node):
 
 def test_ttbot_ctl_sends_one_command_and_exits_on_its_outcome(bus_cfg, tmp_path):
     service = Service(Echo(), bus_cfg)
-    base = [sys.executable, "-m", "tools.cli", "ctl", "--set", f'bus.runtime_dir="{tmp_path}"', "tracker"]
+    base = [sys.executable, "-m", "ttbot.tools.cli", "ctl", "--set", f'bus.runtime_dir="{tmp_path}"', "tracker"]
 
     def commands():
         run = [

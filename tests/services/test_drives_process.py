@@ -14,15 +14,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.bus.messages import ArmLease
-from app.config import load_config
-from services.arm import ArmNode
-from services.auth import create_keys
-from services.registry import key_names
+from ttbot.bus.messages import ArmLease
+from ttbot.config import load_config
+from ttbot.services.arm import ArmNode
+from ttbot.services.auth import create_keys
+from ttbot.services.registry import key_names
 
 
 def start_drives(sets: list[str]) -> subprocess.Popen:
-    argv = [sys.executable, "-m", "tools.cli", "service", "drives"]
+    argv = [sys.executable, "-m", "ttbot.tools.cli", "service", "drives"]
     for s in sets:
         argv += ["--set", s]
     return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

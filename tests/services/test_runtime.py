@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 import zmq
 
-from app.bus.messages import BallObservation, BallPrediction, FsmState, Heartbeat, PlanRequest, SimTruth
-from app.bus.wire import encode
-from services.runtime import GcWatch, Harness, Node, Service
-from services.tracker import TrackerNode
-from services.transport import Publisher, Subscriber, endpoint
 from tests.services.conftest import run_with, secured
+from ttbot.bus.messages import BallObservation, BallPrediction, FsmState, Heartbeat, PlanRequest, SimTruth
+from ttbot.bus.wire import encode
+from ttbot.services.runtime import GcWatch, Harness, Node, Service
+from ttbot.services.tracker import TrackerNode
+from ttbot.services.transport import Publisher, Subscriber, endpoint
 
 OBS = BallObservation(t=1.0, p=(0.0, 1.0, 0.3), cameras=("ca", "cb"), residual_px=0.2, t_capture=1.0)
 PREDICTION = BallPrediction(
@@ -89,7 +89,7 @@ def test_a_service_drops_and_counts_malformed_messages_and_stops_on_sigterm(bus_
         [
             sys.executable,
             "-m",
-            "tools.cli",
+            "ttbot.tools.cli",
             "service",
             "tracker",
             "--set",
@@ -355,7 +355,7 @@ def test_a_failing_safe_state_hook_and_a_failing_tick_do_not_stop_the_loop(bus_c
 
 
 def test_health_goes_into_the_heartbeat_and_the_status_reply_with_its_reason(bus_cfg):
-    from services.control import ask_all
+    from ttbot.services.control import ask_all
 
     node = Recording()
     node.state, node.reason = "fault", "drive 3: EMCY 0x8611 following error"
@@ -386,7 +386,16 @@ def test_health_goes_into_the_heartbeat_and_the_status_reply_with_its_reason(bus
 def test_ttbot_status_exits_1_and_shows_the_reason_when_a_service_is_not_running(bus_cfg, tmp_path):
     node = Recording()
     service = Service(node, bus_cfg)
-    cmd = [sys.executable, "-m", "tools.cli", "status", "--set", f'bus.runtime_dir="{tmp_path}"', "--timeout", "5"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "ttbot.tools.cli",
+        "status",
+        "--set",
+        f'bus.runtime_dir="{tmp_path}"',
+        "--timeout",
+        "5",
+    ]
 
     def ask_twice():
         healthy = subprocess.run([*cmd, "capture"], capture_output=True, text=True, timeout=60)
@@ -498,8 +507,8 @@ def test_3000_plan_requests_do_not_silence_the_strategy_engine(bus_cfg):
 
 FLOOD = """
 import sys, time, zmq
-from app.config import load_config
-from services.transport import Publisher, Security, endpoint
+from ttbot.config import load_config
+from ttbot.services.transport import Publisher, Security, endpoint
 cfg = load_config(sets=[sys.argv[1]])
 ctx = zmq.Context()
 sec = Security.of(cfg.bus, "sim")
@@ -560,7 +569,7 @@ def test_100k_malformed_messages_do_not_stop_the_other_inputs_nor_the_heartbeat(
 
 
 def test_the_control_socket_answers_status_and_node_commands_and_drops_malformed_requests(bus_cfg):
-    from services.control import ask, encode_request
+    from ttbot.services.control import ask, encode_request
 
     class Commanded(Recording):
         def on_control(self, command, args, now):

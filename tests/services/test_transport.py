@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 import zmq
 
-from app.bus.messages import BallObservation, Heartbeat
-from services import transport
-from services.transport import Loop, Publisher, Subscriber, endpoint
+from ttbot.bus.messages import BallObservation, Heartbeat
+from ttbot.services import transport
+from ttbot.services.transport import Loop, Publisher, Subscriber, endpoint
 
 OBS = BallObservation(t=1.0, p=(0.0, 1.0, 0.3), cameras=("ca", "cb"), residual_px=0.2, t_capture=1.0)
 
@@ -315,8 +315,8 @@ def test_a_timer_tick_is_one_wake_up_of_the_loop_and_never_early(monkeypatch, ti
 SERVICE = textwrap.dedent(
     """
     import sys, time, zmq
-    from app.bus.messages import Heartbeat
-    from services.transport import Loop, Publisher
+    from ttbot.bus.messages import Heartbeat
+    from ttbot.services.transport import Loop, Publisher
     ctx = zmq.Context()
     pub = Publisher(ctx, sys.argv[1], "demo", sndhwm=10)
     loop = Loop()

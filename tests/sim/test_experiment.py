@@ -6,10 +6,10 @@ import json
 
 import pytest
 
-from app.config import config_dir, load_config
-from app.sim.ball_states import load_ball_states
-from app.sim.experiment import run_experiment
-from tools.cli import main
+from ttbot.config import config_dir, load_config
+from ttbot.sim.ball_states import load_ball_states
+from ttbot.sim.experiment import run_experiment
+from ttbot.tools.cli import main
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +65,7 @@ def test_experiment_command_prints_the_table_and_json(capsys, tmp_path):
 def test_the_experiment_can_perceive_p_rein_through_the_real_tracker(shared_data):
     import numpy as np
 
-    from app.sim.experiment import Session
+    from ttbot.sim.experiment import Session
 
     cfg = load_config([], ["world.perception=tracker"])
     balls = load_ball_states(shared_data / cfg.sim.ball_states).towards_robot()
@@ -87,7 +87,7 @@ def test_the_planner_sees_the_spin_estimate_exactly_when_the_robot_would(shared_
     the plan uses the perceived spin: the experiment shows what the robot runs."""
     import numpy as np
 
-    from app.sim.experiment import Session
+    from ttbot.sim.experiment import Session
 
     spins = {}
     for use in (True, False):
@@ -108,8 +108,8 @@ def test_only_returns_landing_on_the_far_half_are_learned_from(shared_data, monk
     metres would be read as a smooth landing error by the estimator."""
     import numpy as np
 
-    from app.sim.experiment import Condition, Session
-    from app.sim.world import Outcome, World
+    from ttbot.sim.experiment import Condition, Session
+    from ttbot.sim.world import Outcome, World
 
     cfg = load_config([config_dir() / "scenarios" / "paper.toml"])
     balls = load_ball_states(shared_data / cfg.sim.ball_states).towards_robot()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.sim.racket_track import MAX_INTERPOLATED_GAP_S, Racket, RacketTrack
+from ttbot.sim.racket_track import MAX_INTERPOLATED_GAP_S, Racket, RacketTrack
 
 
 def racket(t: float, x: float, vx: float, tilt: float = 0.0) -> Racket:

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from app.sim.robustness import NOISES, check_targets, draw_world
+from ttbot.sim.robustness import NOISES, check_targets, draw_world
 
 
 def test_drawn_worlds_stay_in_the_ranges_and_differ(cfg):

@@ -5,16 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.arm.kinematics import ArmModel
-from app.arm.strike import face_centre
-from app.bus.messages import ArmState, SimEvent
-from app.config.loader import config_dir
-from app.physics.model import BallState
-from app.physics.prediction import plane_crossing
-from app.physics.trajectory import Stop, fly
-from app.sim.stub import PhysicsStub, return_probability
-from app.strategy.planner import Plan, Planner
-from app.strategy.region import CID_MIN, LandingRegion
+from ttbot.arm.kinematics import ArmModel
+from ttbot.arm.strike import face_centre
+from ttbot.bus.messages import ArmState, SimEvent
+from ttbot.config.loader import config_dir
+from ttbot.physics.model import BallState
+from ttbot.physics.prediction import plane_crossing
+from ttbot.physics.trajectory import Stop, fly
+from ttbot.sim.stub import PhysicsStub, return_probability
+from ttbot.strategy.planner import Plan, Planner
+from ttbot.strategy.region import CID_MIN, LandingRegion
 
 INCOMING = BallState(0.0, np.array([0.3, 1.0, 0.35]), np.array([0.0, -4.5, 1.0]), np.zeros(3))
 

@@ -7,8 +7,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.strategy.designation import IndexSchedule, designate, to_world
-from app.strategy.region import LandingRegion, RegionConfig
+from ttbot.strategy.designation import IndexSchedule, designate, to_world
+from ttbot.strategy.region import LandingRegion, RegionConfig
 
 SQUARE = RegionConfig(
     vertices_yz_m=((1.5, 0.2), (2.1, 0.2), (2.1, 0.6), (1.5, 0.6)), comfort_yz_m=(1.8, 0.4), apex_height=0.6

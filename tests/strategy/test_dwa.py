@@ -7,8 +7,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.strategy import dwa
-from app.strategy.dwa import DwaEstimator, DwaSettings
+from ttbot.strategy import dwa
+from ttbot.strategy.dwa import DwaEstimator, DwaSettings
 
 SETTINGS = DwaSettings(
     order=0,

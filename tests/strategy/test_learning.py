@@ -7,9 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.strategy.learning import Corrector, Learner
-from app.strategy.memory import Memory
 from tests.strategy.test_memory import record
+from ttbot.strategy.learning import Corrector, Learner
+from ttbot.strategy.memory import Memory
 
 J = np.array([[0.6, 0.02, 0.0], [0.01, 0.55, 0.25]])  # d(landing x, y) / d V_out
 

@@ -12,7 +12,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from app.strategy.memory import Memory, ReturnRecord
+from ttbot.strategy.memory import Memory, ReturnRecord
 
 
 def record(i: int) -> ReturnRecord:
@@ -52,7 +52,7 @@ WRITER = textwrap.dedent(
     import sys
     import numpy as np
     from tests.strategy.test_memory import record
-    from app.strategy.memory import Memory
+    from ttbot.strategy.memory import Memory
     memory = Memory(sys.argv[1])
     i = 0
     while True:

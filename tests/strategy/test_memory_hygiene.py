@@ -9,12 +9,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.bus.messages import ArmCommand, BallLanding, BallPrediction, PlanReply, PlanRequest
-from app.config import load_config
-from app.strategy.memory import COLUMNS, Memory
-from services.runtime import Harness
-from services.strategy import StrategyNode, record_bounds
 from tests.strategy.test_memory import record
+from ttbot.bus.messages import ArmCommand, BallLanding, BallPrediction, PlanReply, PlanRequest
+from ttbot.config import load_config
+from ttbot.services.runtime import Harness
+from ttbot.services.strategy import StrategyNode, record_bounds
+from ttbot.strategy.memory import COLUMNS, Memory
 
 PREDICTION = BallPrediction(
     t=10.0,

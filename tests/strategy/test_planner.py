@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.config import load_config
-from app.physics.model import BallState
-from app.strategy.planner import Plan, Planner, Refusal, nominal_landing
+from ttbot.config import load_config
+from ttbot.physics.model import BallState
+from ttbot.strategy.planner import Plan, Planner, Refusal, nominal_landing
 
 P_REIN = BallState.of(0.5, [0.1, -1.2, 0.25], [0.2, -5.5, 1.0], [0.0, 0.0, 0.0])
 
@@ -42,8 +42,8 @@ def test_an_unplayable_ball_is_refused_with_a_reason(cfg):
 def test_a_stroke_the_nominal_net_would_stop_still_has_a_residual_to_learn(cfg):
     """A compensated stroke often passes under the tape in the nominal model and over it in the
     world: its record must exist, or the memory only learns the strokes that clear the net."""
-    from app.physics.prediction import landing
-    from app.physics.racket import RacketCommand, hit
+    from ttbot.physics.prediction import landing
+    from ttbot.physics.racket import RacketCommand, hit
 
     planner = Planner(cfg.strategy, cfg.physics, cfg.frames.landing)
     plan = planner.plan(P_REIN, cfg.mode)

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from app.config import load_config
-from app.errors import ConfigError, PlanningRefusal
-from app.strategy.designation import to_world
-from app.strategy.planner import Planner
-from app.strategy.region import LandingRegion, RegionConfig
+from ttbot.config import load_config
+from ttbot.errors import ConfigError, PlanningRefusal
+from ttbot.strategy.designation import to_world
+from ttbot.strategy.planner import Planner
+from ttbot.strategy.region import LandingRegion, RegionConfig
 
 
 @pytest.fixture

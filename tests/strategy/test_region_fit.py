@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from matplotlib.path import Path as PolyPath
 
-from app.strategy.region_fit import fit_region
-from tools.cli import main
+from ttbot.strategy.region_fit import fit_region
+from ttbot.tools.cli import main
 
 
 def observed(seed: int = 0) -> np.ndarray:

@@ -6,10 +6,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from app.bus.messages import BallPrediction, PlanRequest
-from app.physics.model import BallState
-from app.strategy.planner import Planner
-from app.strategy.requests import ReturnLog, answer
+from ttbot.bus.messages import BallPrediction, PlanRequest
+from ttbot.physics.model import BallState
+from ttbot.strategy.planner import Planner
+from ttbot.strategy.requests import ReturnLog, answer
 
 PRED = BallPrediction(
     t=1.0,

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from services.registry import SERVICES
+from ttbot.services.registry import SERVICES
 
 UNITS = Path(__file__).resolve().parents[2] / "systemd"
 
@@ -31,7 +31,7 @@ def test_every_unit_verifies_without_warnings(tmp_path):
 
 
 def test_the_target_pulls_in_every_robot_service():
-    from services.registry import ROBOT
+    from ttbot.services.registry import ROBOT
 
     wants = next(line for line in (UNITS / "ttbot.target").read_text().splitlines() if line.startswith("Wants="))
     assert sorted(w.removeprefix("ttbot@").removesuffix(".service") for w in wants[6:].split()) == sorted(ROBOT)
@@ -39,7 +39,7 @@ def test_the_target_pulls_in_every_robot_service():
 
 def test_each_services_nice_level_is_the_one_its_unit_gives_it():
     """`ttbot up` and the units schedule the processes alike (services/registry.py NICE)."""
-    from services.registry import NICE
+    from ttbot.services.registry import NICE
 
     for name, nice in NICE.items():
         drop_ins = sorted((UNITS / f"ttbot@{name}.service.d").glob("*.conf"))

@@ -7,11 +7,11 @@ from dataclasses import replace
 
 import canopen
 
-from app.arm.probe import probe
-from app.arm.servo_link import sim_drive_config
-from app.arm.sim_drives import DriveBank
-from app.config import config_dir
-from tools.cli import main
+from ttbot.arm.probe import probe
+from ttbot.arm.servo_link import sim_drive_config
+from ttbot.arm.sim_drives import DriveBank
+from ttbot.config import config_dir
+from ttbot.tools.cli import main
 
 
 def test_the_probe_lists_every_simulated_drive_with_its_identity_state_and_modes(capsys):

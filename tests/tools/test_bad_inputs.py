@@ -6,8 +6,8 @@ import shutil
 
 import pytest
 
-from app.config import config_dir
-from tools.cli import main
+from ttbot.config import config_dir
+from ttbot.tools.cli import main
 
 
 def fails_with_one_line(capsys, argv: list[str], *parts: str) -> str:

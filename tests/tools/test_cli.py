@@ -6,11 +6,11 @@ import json
 import subprocess
 import sys
 
-from tools.cli import main
+from ttbot.tools.cli import main
 
 
 def ttbot(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "tools.cli", *args], capture_output=True, text=True, timeout=300)
+    return subprocess.run([sys.executable, "-m", "ttbot.tools.cli", *args], capture_output=True, text=True, timeout=300)
 
 
 def test_config_check_accepts_the_default_and_reports_bad_config_in_one_line(tmp_path):

@@ -5,12 +5,12 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from services.registry import key_names
+from ttbot.services.registry import key_names
 
 
 def keys(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "tools.cli", "keys", *args], capture_output=True, text=True, timeout=120
+        [sys.executable, "-m", "ttbot.tools.cli", "keys", *args], capture_output=True, text=True, timeout=120
     )
 
 

@@ -12,10 +12,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.physics.model import BallState
-from app.physics.trajectory import Stop, fly
-from tools import predict_cmd
-from tools.cli import main
+from ttbot.physics.model import BallState
+from ttbot.physics.trajectory import Stop, fly
+from ttbot.tools import predict_cmd
+from ttbot.tools.cli import main
 
 RATE_HZ = 200.0
 
@@ -123,7 +123,7 @@ def test_a_long_recording_is_tracked_in_blocks_with_the_output_of_one_tracker(cf
     """Blocks cut at gaps go to worker processes; the lines are those of a single tracker."""
     rows = [flight_rows(cfg.physics, INCOMING, 0.45, t0=k * 1.0, sigma_m=0.002, seed=k) for k in range(40)]
     path = write(tmp_path / "long.csv", np.concatenate(rows))
-    monkeypatch.setattr("app.tracking.recorded.CHUNK_ROWS", 500)
+    monkeypatch.setattr("ttbot.tracking.recorded.CHUNK_ROWS", 500)
     monkeypatch.setattr(predict_cmd, "PROGRESS_S", 0.0)
     code, parallel, err = run(capsys, "predict", "--json", "--input", str(path))
     assert code == 0 and "rows/s" in err  # progress on stderr
@@ -135,7 +135,7 @@ def test_a_long_recording_is_tracked_in_blocks_with_the_output_of_one_tracker(cf
 def test_a_recording_without_gaps_is_followed_by_one_tracker_in_bounded_blocks(cfg, tmp_path, monkeypatch, capsys):
     rows = flight_rows(cfg.physics, INCOMING, 0.45)
     path = write(tmp_path / "steady.csv", rows)
-    monkeypatch.setattr("app.tracking.recorded.CHUNK_ROWS", 16)
+    monkeypatch.setattr("ttbot.tracking.recorded.CHUNK_ROWS", 16)
     monkeypatch.setattr(predict_cmd, "MAX_BLOCK_ROWS", 20)
     code, blocks, _ = run(capsys, "predict", "--json", "--input", str(path))
     monkeypatch.setattr(predict_cmd, "MAX_BLOCK_ROWS", 10_000)
@@ -164,7 +164,7 @@ def test_calibrate_table_finds_a_tilted_surface_and_prints_the_overlay(cfg, tmp_
     assert code == 0
     overlay = tmp_path / "table.toml"
     overlay.write_text("\n".join(line for line in out.splitlines() if not line.startswith("#")))
-    from app.config import load_config
+    from ttbot.config import load_config
 
     table = load_config([str(overlay)]).physics.table
     assert table.surface_z_m == pytest.approx(-0.024, abs=0.002)
@@ -240,7 +240,7 @@ def test_calibrate_tracker_prints_the_spin_prior_overlay_the_config_takes(cfg, t
     assert out.startswith("# 4 flights scored 200 ms before y = -1.2 m")
     overlay = tmp_path / "tracker.toml"
     overlay.write_text(out)
-    from app.config import load_config
+    from ttbot.config import load_config
 
     chosen = float(out.split("sigma_spin0_radps = ")[1])
     assert load_config([str(overlay)]).tracker.sigma_spin0_radps == chosen

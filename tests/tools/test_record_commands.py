@@ -13,10 +13,10 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from app.viz.scene import JSON_TOPICS, SCENE_TOPICS
 from tests.record.test_report import session
 from tests.record.test_session import BAD, killed_recording
-from tools.cli import main
+from ttbot.tools.cli import main
+from ttbot.viz.scene import JSON_TOPICS, SCENE_TOPICS
 
 
 def test_export_writes_a_file_whose_every_message_the_standard_reader_decodes(tmp_path, capsys):
@@ -78,5 +78,7 @@ def test_a_file_that_is_no_recording_is_one_clear_line_and_exit_2(tmp_path, caps
 def test_the_command_line_itself_prints_one_line_for_an_empty_file(tmp_path):
     empty = Path(tmp_path / "empty.mcap")
     empty.write_bytes(b"")
-    run = subprocess.run([sys.executable, "-m", "tools.cli", "replay", str(empty)], capture_output=True, text=True)
+    run = subprocess.run(
+        [sys.executable, "-m", "ttbot.tools.cli", "replay", str(empty)], capture_output=True, text=True
+    )
     assert run.returncode == 2 and run.stderr == f"ttbot: error: {empty}: empty file, not a recording\n"

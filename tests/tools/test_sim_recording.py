@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from app.bus.messages import Heartbeat
-from tools import sim_cmd
-from tools.cli import main
+from ttbot.bus.messages import Heartbeat
+from ttbot.tools import sim_cmd
+from ttbot.tools.cli import main
 
 
 def test_a_sim_whose_processes_do_not_start_in_time_ends_with_its_problems(tmp_path, capsys, monkeypatch):
@@ -35,7 +35,7 @@ def test_a_sim_whose_processes_do_not_start_in_time_ends_with_its_problems(tmp_p
 
 def test_a_killed_sim_stops_every_process_of_its_session(tmp_path):
     sim = subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", "sim", "--rallies", "50", "--out", str(tmp_path)],
+        [sys.executable, "-m", "ttbot.tools.cli", "sim", "--rallies", "50", "--out", str(tmp_path)],
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         text=True,

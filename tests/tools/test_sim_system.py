@@ -25,7 +25,7 @@ import json
 import pytest
 from mcap.reader import make_reader
 
-from tools.cli import main
+from ttbot.tools.cli import main
 
 TIME_SCALE = 1.0
 BEHIND_CLOCK_MAX = 0.10  # of the camera frames skipped, of the arm states stale: a collapse, not the 1 % target

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from services.auth import create_keys
-from services.registry import key_names
-from services.transport import keys_dir
-from tools import supervisor as supervisor_module
-from tools.supervisor import Proc, Supervisor
+from ttbot.services.auth import create_keys
+from ttbot.services.registry import key_names
+from ttbot.services.transport import keys_dir
+from ttbot.tools import supervisor as supervisor_module
+from ttbot.tools.supervisor import Proc, Supervisor
 
 
 def supervisor(code: str, **kw) -> Supervisor:
@@ -72,7 +72,7 @@ def test_the_servo_is_real_time_unless_simulated_drives_share_its_process():
     """Simulated drives inside the arm's process ("virtual" bus): at its SCHED_FIFO priority their
     heartbeat thread was held past the heartbeat timeout, so such a session asks for none. Real
     drives, or the simulated ones in their own process, leave the servo its real-time priority."""
-    from services.registry import REALTIME, realtime
+    from ttbot.services.registry import REALTIME, realtime
 
     assert realtime(drives_in_arm_process=False) == REALTIME == {"arm": 50, "drives": 50}
     assert realtime(drives_in_arm_process=True) == {}
@@ -88,8 +88,8 @@ def runtime(cfg, tmp_path) -> list[str]:
 
 def status_pid(tmp_path, name: str, timeout_s: float) -> int | None:
     """The pid a running service reports on its control socket."""
-    from app.config import load_bus
-    from services.control import ask_all
+    from ttbot.config import load_bus
+    from ttbot.services.control import ask_all
 
     bus = load_bus(sets=[f'bus.runtime_dir="{tmp_path}"'])
     deadline = time.monotonic() + timeout_s

@@ -22,15 +22,15 @@ import zmq
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from websockets.sync.client import connect
 
-from app.arm.kinematics import ArmModel
-from app.bus.messages import ArmState, SimTruth
-from app.config import config_dir
-from app.viz.scene import JSON_TOPICS, SCENE_TOPICS
-from services.registry import SIMULATION
-from services.transport import Publisher, Security, endpoint
-from tools import service_cmd
-from tools.cli import main
-from tools.supervisor import Supervisor
+from ttbot.arm.kinematics import ArmModel
+from ttbot.bus.messages import ArmState, SimTruth
+from ttbot.config import config_dir
+from ttbot.services.registry import SIMULATION
+from ttbot.services.transport import Publisher, Security, endpoint
+from ttbot.tools import service_cmd
+from ttbot.tools.cli import main
+from ttbot.tools.supervisor import Supervisor
+from ttbot.viz.scene import JSON_TOPICS, SCENE_TOPICS
 
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 MESSAGE_DATA = 0x01  # the protocol's binary opcode: subscription id u32, log time u64, payload
@@ -72,7 +72,9 @@ def test_a_websocket_client_gets_the_advertisement_and_live_scenes_and_idle_mean
     assert main(["keys", "init", *sets]) == 0  # the view reads the bus with the operator key
     log = tmp_path / "view.log"
     with log.open("w") as sink:
-        view = subprocess.Popen([sys.executable, "-m", "tools.cli", "view", *sets], stdout=sink, stderr=subprocess.PIPE)
+        view = subprocess.Popen(
+            [sys.executable, "-m", "ttbot.tools.cli", "view", *sets], stdout=sink, stderr=subprocess.PIPE
+        )
     q = tuple(np.radians(cfg.arm.waiting_deg))
     stop = threading.Event()
     publisher = threading.Thread(target=publish, args=(cfg, runtime, stop, q))
@@ -156,7 +158,7 @@ def test_up_with_view_supervises_the_view_beside_the_services(monkeypatch, view)
     assert set(NoProcesses.started) == set(SIMULATION) | ({"view"} if view else set())
     if view:
         argv = NoProcesses.started["view"].argv
-        assert argv[:4] == [sys.executable, "-m", "tools.cli", "view"] and "viewer.port=9999" in argv
+        assert argv[:4] == [sys.executable, "-m", "ttbot.tools.cli", "view"] and "viewer.port=9999" in argv
 
 
 def test_a_view_whose_port_is_taken_says_so_in_one_line(tmp_path):
@@ -166,7 +168,7 @@ def test_a_view_whose_port_is_taken_says_so_in_one_line(tmp_path):
         port = taken.getsockname()[1]
         sets = ["--set", f'bus.runtime_dir="{tmp_path}"', "--set", f"viewer.port={port}"]
         assert main(["keys", "init", *sets]) == 0
-        argv = [sys.executable, "-m", "tools.cli", "view", *sets]
+        argv = [sys.executable, "-m", "ttbot.tools.cli", "view", *sets]
         run = subprocess.run(argv, capture_output=True, text=True, timeout=120)
     assert run.returncode == 2 and "Traceback" not in run.stderr
     assert run.stderr.startswith(f"ttbot: error: view: cannot serve on 127.0.0.1:{port}: ")

@@ -7,11 +7,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.physics.model import BallState
-from app.physics.trajectory import Stop, fly
-from app.tracking.baseline import PolynomialBaseline
-from app.tracking.evaluation import PredictionError, evaluate, evaluate_flight, spin_summary, summarise
-from app.tracking.recorded import Recorded
+from ttbot.physics.model import BallState
+from ttbot.physics.trajectory import Stop, fly
+from ttbot.tracking.baseline import PolynomialBaseline
+from ttbot.tracking.evaluation import PredictionError, evaluate, evaluate_flight, spin_summary, summarise
+from ttbot.tracking.recorded import Recorded
 
 RATE_HZ = 180.0  # the tt3d recordings' frame rate
 

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.physics.flight import Coefficients, _acc
-from app.physics.model import BallState
-from app.physics.prediction import plane_crossing
-from app.physics.trajectory import Stop, fly
-from app.tracking.filter import BallTracker
-from app.tracking.hitting import predict_hit
+from ttbot.physics.flight import Coefficients, _acc
+from ttbot.physics.model import BallState
+from ttbot.physics.prediction import plane_crossing
+from ttbot.physics.trajectory import Stop, fly
+from ttbot.tracking.filter import BallTracker
+from ttbot.tracking.hitting import predict_hit
 
 RATE_HZ = 200.0
 

@@ -11,11 +11,11 @@ from dataclasses import replace
 
 import pytest
 
-from app.tracking.evaluation import evaluate, spin_summary, summarise
-from app.tracking.flight_fit import fit_flights
-from app.tracking.recorded import load_set
-from app.tracking.spin_prior import choose_spin_prior
-from app.tracking.table_fit import apply, calibrate_table
+from ttbot.tracking.evaluation import evaluate, spin_summary, summarise
+from ttbot.tracking.flight_fit import fit_flights
+from ttbot.tracking.recorded import load_set
+from ttbot.tracking.spin_prior import choose_spin_prior
+from ttbot.tracking.table_fit import apply, calibrate_table
 
 HORIZONS_S = (0.1, 0.2, 0.3)
 

@@ -8,9 +8,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.physics.model import BallState
-from app.tracking.spin_prior import choose_spin_prior
 from tests.tracking.test_evaluation import recorded
+from ttbot.physics.model import BallState
+from ttbot.tracking.spin_prior import choose_spin_prior
 
 
 def _flights(cfg, spin_radps: float, n: int) -> list:

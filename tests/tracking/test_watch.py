@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.bus.messages import BallLanding, BallObservation, BallPrediction
-from app.physics.model import BallState
-from app.physics.trajectory import Stop, fly
-from app.tracking.watch import BallWatch
+from ttbot.bus.messages import BallLanding, BallObservation, BallPrediction
+from ttbot.physics.model import BallState
+from ttbot.physics.trajectory import Stop, fly
+from ttbot.tracking.watch import BallWatch
 
 
 def observations(start: BallState, physics, t_end: float, rate_hz: float = 200.0, sigma: float = 0.002, seed=0):

@@ -11,13 +11,13 @@ import pytest
 from foxglove.messages import Log, SceneUpdate
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-from app.arm.kinematics import ArmModel
-from app.bus.messages import ArmCommand, ArmState, BallPrediction, FsmState, PlanReply, SimEvent, SimTruth
-from app.config import config_dir, load_config
-from app.errors import ConfigError
-from app.viz.layout import layout_json
-from app.viz.scene import JSON_TOPICS, SCENE_TOPICS, view_topics
-from tools.export_cmd import scene_builder
+from ttbot.arm.kinematics import ArmModel
+from ttbot.bus.messages import ArmCommand, ArmState, BallPrediction, FsmState, PlanReply, SimEvent, SimTruth
+from ttbot.config import config_dir, load_config
+from ttbot.errors import ConfigError
+from ttbot.tools.export_cmd import scene_builder
+from ttbot.viz.layout import layout_json
+from ttbot.viz.scene import JSON_TOPICS, SCENE_TOPICS, view_topics
 
 _pool = descriptor_pool.DescriptorPool()
 for _f in descriptor_pb2.FileDescriptorSet.FromString(SceneUpdate.get_schema().data).file:
