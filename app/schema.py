@@ -8,7 +8,19 @@ goes back to plain data (dicts, lists, numbers) for TOML or msgpack.
 The wire's hot path does not call `build`: `wire_struct(cls)` turns the same type hints and
 `param(...)` bounds into a msgspec Struct whose types carry the bounds as `msgspec.Meta`
 constraints, which msgspec checks in C while it decodes, and `from_wire(cls)` makes the
-dataclass from it (app/bus/wire.py says why, with the figures).
+dataclass from it (app/bus/wire.py says why, with the figures). These are the two validations,
+held to the same decisions by tests/bus/test_wire_equivalence.py.
+
+`build` validates one way, field by field, with no faster path beside it, because none of its
+callers builds in a loop: the config loader (`load_config` at a process's start and per SIGHUP
+reload, `load_bus` per operator command) and the wire's `checked_decode`, which runs only for a
+message msgspec refused, to name why. There a per-field fast path costs more than it saves
+(this 2-core host, medians of interleaved runs): the first `load_config()` of a process takes
+9.9 ms with one and 9.5 ms without (its converters are made per class, on first use), a refused
+message 88 us through `checked_decode` with one and 84 us without (a failed try before the
+checked pass). It pays only for a class built again and again in one process (`build(Config)`
+0.37 ms against 1.06 ms, a valid message 3 to 6 times faster), which no caller does: valid
+messages decode through `wire_struct` and `from_wire`.
 """
 
 from __future__ import annotations
@@ -89,15 +101,8 @@ def _join(path: str, key: str | int) -> str:
 
 
 def build(cls: type[T], data: Any, path: str = "") -> T:
-    """Build dataclass `cls` from a mapping, validating every value; raises SchemaError."""
-    built = _fast_build(cls, data)
-    if built is not _FAIL:
-        return built
-    return checked_build(cls, data, path)
-
-
-def checked_build(cls: type[T], data: Any, path: str = "") -> T:
-    """`build` the long way, field by field with paths: what names the first bad value."""
+    """Build dataclass `cls` from a mapping, validating every value; raises SchemaError naming the
+    first bad value's key path."""
     if not isinstance(data, dict):
         raise SchemaError(path, f"a table of {cls.__name__}", data)
     hints = _hints(cls)
@@ -118,164 +123,6 @@ def checked_build(cls: type[T], data: Any, path: str = "") -> T:
         return cls(**kwargs)
     except SchemaError as err:
         raise SchemaError(_join(path, err.path), err.expected, err.found) from None
-
-
-# The fast path: a converter per field, made once per dataclass, that accepts exactly the values
-# the checked path accepts (returning the same result) and answers _FAIL for anything else, which
-# then goes the checked way to get its error. Messages are decoded at hundreds per second per
-# service, and the checked path's per-value type inspection cost ~200 us per message.
-_FAIL: Any = object()
-
-
-def _fast_build(cls: type[T], data: Any) -> T:
-    if not isinstance(data, dict):
-        return _FAIL
-    names, plan = _plan(cls)
-    if not names.issuperset(data):
-        return _FAIL
-    kwargs: dict[str, Any] = {}
-    for name, convert, required in plan:
-        if name in data:
-            value = convert(data[name])
-            if value is _FAIL:
-                return _FAIL
-            kwargs[name] = value
-        elif required:
-            return _FAIL
-    try:
-        return cls(**kwargs)
-    except SchemaError:
-        return _FAIL
-
-
-@functools.cache
-def _plan(cls: type) -> tuple[frozenset[str], tuple[tuple[str, Callable[[Any], Any], bool], ...]]:
-    hints = _hints(cls)
-    known = _init_fields(cls)
-    plan = tuple(
-        (f.name, _converter(hints[f.name], f.metadata), f.default is MISSING and f.default_factory is MISSING)
-        for f in known
-    )
-    return frozenset(f.name for f in known), plan
-
-
-def _converter(tp: Any, meta: Any) -> Callable[[Any], Any]:
-    """value -> the checked path's result for type tp with bounds meta, or _FAIL."""
-    ge, le, gt, lt = (meta.get(k) for k in ("ge", "le", "gt", "lt"))
-
-    def in_bounds(x: float) -> bool:
-        return (ge is None or x >= ge) and (le is None or x <= le) and (gt is None or x > gt) and (lt is None or x < lt)
-
-    origin = get_origin(tp)
-    if tp is float:
-
-        def to_float(v: Any) -> Any:
-            kind = type(v)
-            if (kind is float or (kind is int and INT64_MIN <= v <= INT64_MAX)) and math.isfinite(v) and in_bounds(v):
-                return float(v)
-            return _FAIL
-
-        return to_float
-    if tp is int:
-        return lambda v: v if type(v) is int and INT64_MIN <= v <= INT64_MAX and in_bounds(v) else _FAIL
-    if tp is str:
-        longest = meta.get("max_length")
-        if longest is not None:
-            return lambda v: v if type(v) is str and len(v) <= longest else _FAIL
-        return lambda v: v if type(v) is str else _FAIL
-    if tp is bool:
-        return lambda v: v if type(v) is bool else _FAIL
-    if tp is Any:
-        return lambda v: v
-    if origin in (tuple, list):
-        return _sequence_converter(tp, origin, meta)
-    if (origin is Union or origin is types.UnionType) and type(None) in get_args(tp):
-        inner = _converter(next(a for a in get_args(tp) if a is not type(None)), meta)
-        return lambda v: None if v is None else inner(v)
-    if is_dataclass(tp):
-        return lambda v: _fast_build(tp, v)
-    if origin is dict and get_args(tp)[0] is str:
-        return _table_converter(get_args(tp)[1], meta)
-
-    def checked(v: Any) -> Any:  # Literal, dict: rare on the wire, the checked path is fast enough
-        try:
-            return _convert(tp, v, "", meta)
-        except SchemaError:
-            return _FAIL
-
-    return checked
-
-
-def _table_converter(value_tp: Any, meta: Any) -> Callable[[Any], Any]:
-    """A table with string keys (a heartbeat's counters, the endpoints), its values converted."""
-    each = _converter(value_tp, {k: meta.get(k) for k in ("ge", "le", "gt", "lt")})
-    longest = meta.get("max_length")
-
-    def convert(v: Any) -> Any:
-        if type(v) is not dict or (longest is not None and len(v) > longest):
-            return _FAIL
-        out = {}
-        for key, value in v.items():
-            if type(key) is not str:
-                return _FAIL
-            out[key] = each(value)
-            if out[key] is _FAIL:
-                return _FAIL
-        return out
-
-    return convert
-
-
-def _sequence_converter(tp: Any, origin: type, meta: Any) -> Callable[[Any], Any]:
-    args = get_args(tp)
-    bounds = {k: meta.get(k) for k in ("ge", "le", "gt", "lt")}  # lengths apply to this level only
-    fixed = origin is tuple and args and args[-1] is not Ellipsis
-    elements = [_converter(a, bounds) for a in args] if fixed else None
-    each = _converter(args[0] if args else Any, bounds)
-    length, min_length, max_length = meta.get("length"), meta.get("min_length"), meta.get("max_length")
-    if elements is not None:
-        length = len(elements)
-    out = tuple if origin is tuple else list
-
-    def sized(n: int) -> bool:
-        return (
-            (length is None or n == length)
-            and (min_length is None or n >= min_length)
-            and (max_length is None or n <= max_length)
-        )
-
-    def convert(v: Any) -> Any:
-        if not isinstance(v, list | tuple) or not sized(len(v)):
-            return _FAIL
-        items = [c(x) for c, x in zip(elements, v, strict=True)] if elements is not None else [each(x) for x in v]
-        if any(x is _FAIL for x in items):
-            return _FAIL
-        return out(items)
-
-    if not args or not all(a is float for a in (args if fixed else args[:1])):
-        return convert
-    # a sequence of floats (a vector, a stroke's knots) is checked by builtins at C speed in the
-    # usual case: all floats, a finite sum (no nan or inf, nor an overflow) and its extremes within
-    # bounds; anything else (ints, a bad value) takes the element-wise way
-    ge, le, gt, lt = (bounds[k] for k in ("ge", "le", "gt", "lt"))
-    bounded = any(b is not None for b in (ge, le, gt, lt))
-    only_floats = {float}
-
-    def convert_floats(v: Any) -> Any:
-        if type(v) is list and set(map(type, v)) == only_floats and math.isfinite(sum(v)) and sized(len(v)):
-            if not bounded:
-                return out(v)
-            low, high = min(v), max(v)
-            if (
-                (ge is None or low >= ge)
-                and (gt is None or low > gt)
-                and (le is None or high <= le)
-                and (lt is None or high < lt)
-            ):
-                return out(v)
-        return convert(v)
-
-    return convert_floats
 
 
 def _convert(tp: Any, value: Any, path: str, meta: Any) -> Any:
@@ -463,7 +310,7 @@ def wire_struct(cls: type, extra: tuple[tuple[str, Any, Any], ...] = ()) -> type
 
 
 def _wire_type(tp: Any, meta: Any, where: str) -> Any:
-    """The msgspec type of a value of type tp with param metadata meta (as `_converter` reads it)."""
+    """The msgspec type of a value of type tp with param metadata meta (as `_convert` reads it)."""
     bounds = {k: meta.get(k) for k in _BOUNDS}
     origin = get_origin(tp)
     if tp is float:

@@ -26,8 +26,6 @@ from ttbot.bus.messages import (
     SimTruth,
 )
 from ttbot.bus.wire import SCHEMA_VERSION, Decoder, encode, stamp
-from ttbot.errors import SchemaError
-from ttbot.schema import build, checked_build
 
 PREDICTION = BallPrediction(
     t=10.0,
@@ -173,30 +171,3 @@ def test_a_long_trajectory_with_one_bad_knot_is_dropped_naming_that_knot():
         assert dec.decode(frames_of("arm.command", body)) is None
         assert "q[1234]" in dec.last_error
     assert dec.dropped["invalid"] == 3
-
-
-def _built(cls, data, how):
-    try:
-        return how(cls, data)
-    except SchemaError as err:
-        return str(err)
-
-
-@settings(max_examples=600, deadline=None)
-@given(st.sampled_from(SAMPLES), st.data())
-def test_the_fast_decoding_path_accepts_and_builds_exactly_what_the_checked_path_does(sample, data):
-    """`build` takes a per-field fast path first; a value it accepts must be one the checked path
-    accepts, built the same; anything else must fail with the checked path's error."""
-    body = body_of(sample)
-    del body["_v"], body["_topic"]
-    key = data.draw(st.sampled_from(sorted(body)), label="key")
-    action = data.draw(st.sampled_from(["keep", "replace", "delete", "element"]), label="action")
-    if action == "delete":
-        del body[key]
-    elif action == "replace":
-        body[key] = data.draw(plain_values, label="value")
-    elif action == "element" and isinstance(body[key], list) and body[key]:
-        i = data.draw(st.integers(0, len(body[key]) - 1), label="index")
-        body[key][i] = data.draw(plain_values, label="element")
-    cls = type(sample)
-    assert _built(cls, body, build) == _built(cls, body, checked_build)
