@@ -33,10 +33,6 @@ class DeviceError(TtbotError):
     """A camera, CAN bus or drive cannot be opened or stops answering."""
 
 
-class ProtocolError(TtbotError):
-    """A peer broke the wire protocol (ZeroMQ framing, CANopen exchange)."""
-
-
 class PlanningRefusal(TtbotError):
     """A plan cannot be made (out of reach, cannot clear the net, too late); `reason` says why."""
 

@@ -1,8 +1,7 @@
-"""CPU time of processes and their threads from /proc (Linux): what each process of a session cost.
+"""CPU time of processes from /proc (Linux): what each process of a session cost.
 
 /proc/PID/stat fields 14 and 15 (utime, stime) count the CPU time of every thread of the
-process in clock ticks; /proc/PID/task/TID/stat the same for one thread, and its comm file
-its name. A process that is gone reads as None.
+process in clock ticks. A process that is gone reads as None.
 """
 
 from __future__ import annotations
@@ -24,18 +23,6 @@ def cpu_s(pid: int) -> float | None:
         return _ticks(Path(f"/proc/{pid}/stat").read_text()) * TICK_S
     except (OSError, ValueError, IndexError):
         return None
-
-
-def thread_cpu_s(pid: int) -> dict[str, float]:
-    """CPU seconds by thread name (threads of one name summed)."""
-    out: dict[str, float] = {}
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        try:
-            name = (task / "comm").read_text().strip()
-            out[name] = out.get(name, 0.0) + _ticks((task / "stat").read_text()) * TICK_S
-        except (OSError, ValueError, IndexError):
-            continue
-    return out
 
 
 class CpuMeter:

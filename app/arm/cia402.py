@@ -2,8 +2,9 @@
 
 CiA 402 fixes the index of every object, not its name: each vendor's EDS names them its own
 way ("Position actual value", "Position Actual Value 1", ...). The servo link and the simulated
-drives address everything by the indices of this table. Required objects stop bring-up when a
-drive's EDS lacks them; optional ones are written when present and skipped (logged) when not.
+drives address everything by the indices of the objects below. Required objects stop bring-up
+when a drive's EDS lacks them; optional ones are written when present and skipped (logged) when
+not.
 
 Units (the drive's, converted at the edge in app/arm/units.py): positions in encoder counts,
 velocities in counts per second (0x606C, as 0x60A9 "SI unit velocity" = inc/s on the drives
@@ -34,7 +35,6 @@ class Obj:
 
 # CiA 301 communication objects
 DEVICE_TYPE = Obj(0x1000, 0, "device type", "UNSIGNED32", True)
-ERROR_REGISTER = Obj(0x1001, 0, "error register", "UNSIGNED8", False)
 ERROR_HISTORY = Obj(0x1003, 0, "pre-defined error field", "UNSIGNED8", False)
 CONSUMER_HEARTBEAT = Obj(0x1016, 1, "consumer heartbeat time", "UNSIGNED32", False, "(node id << 16) | ms")
 PRODUCER_HEARTBEAT = Obj(0x1017, 0, "producer heartbeat time", "UNSIGNED16", True, "ms")
@@ -50,7 +50,6 @@ QUICK_STOP_OPTION = Obj(0x605A, 0, "quick stop option code", "INTEGER16", False)
 MODES_OF_OPERATION = Obj(0x6060, 0, "modes of operation", "INTEGER8", True)
 MODES_DISPLAY = Obj(0x6061, 0, "modes of operation display", "INTEGER8", True)
 POSITION_ACTUAL = Obj(0x6064, 0, "position actual value", "INTEGER32", True, "counts")
-FOLLOWING_ERROR_WINDOW = Obj(0x6065, 0, "following error window", "UNSIGNED32", False, "counts")
 VELOCITY_ACTUAL = Obj(0x606C, 0, "velocity actual value", "INTEGER32", True, "counts/s")
 TARGET_POSITION = Obj(0x607A, 0, "target position", "INTEGER32", True, "counts")
 POSITION_LIMIT_MIN = Obj(0x607D, 1, "min software position limit", "INTEGER32", True, "counts")
@@ -61,39 +60,9 @@ INTERPOLATION_PERIOD_VALUE = Obj(0x60C2, 1, "interpolation time period value", "
 INTERPOLATION_PERIOD_INDEX = Obj(0x60C2, 2, "interpolation time index", "INTEGER8", False)
 SUPPORTED_DRIVE_MODES = Obj(0x6502, 0, "supported drive modes", "UNSIGNED32", False)
 
-OBJECTS = (
-    DEVICE_TYPE,
-    ERROR_REGISTER,
-    ERROR_HISTORY,
-    CONSUMER_HEARTBEAT,
-    PRODUCER_HEARTBEAT,
-    VENDOR_ID,
-    PRODUCT_CODE,
-    REVISION,
-    SERIAL,
-    ERROR_CODE,
-    CONTROLWORD,
-    STATUSWORD,
-    QUICK_STOP_OPTION,
-    MODES_OF_OPERATION,
-    MODES_DISPLAY,
-    POSITION_ACTUAL,
-    FOLLOWING_ERROR_WINDOW,
-    VELOCITY_ACTUAL,
-    TARGET_POSITION,
-    POSITION_LIMIT_MIN,
-    POSITION_LIMIT_MAX,
-    MAX_MOTOR_SPEED,
-    QUICK_STOP_DECELERATION,
-    INTERPOLATION_PERIOD_VALUE,
-    INTERPOLATION_PERIOD_INDEX,
-    SUPPORTED_DRIVE_MODES,
-)
-
 DRIVE_PROFILE = 402  # device type 0x1000, low 16 bits: the device profile number
 CSP_MODE = 8  # cyclic synchronous position (0x6060 / 0x6061)
 CSP_SUPPORTED_BIT = 1 << 7  # 0x6502 bit 7: csp supported
-QUICK_STOP_STAYS = (5, 6, 7, 8)  # 0x605A codes that stay in QUICK STOP ACTIVE after stopping
 EMCY_HEARTBEAT = 0x8130  # CiA 301 emergency code: life guard or heartbeat error
 
 # Controlwords (CiA 402 Table 33): the commands of the state machine, by transition

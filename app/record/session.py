@@ -236,10 +236,6 @@ class SessionReader:
             )
 
 
-def read_session(path: Path) -> list[Recorded]:
-    return list(SessionReader(path))
-
-
 def read_complete(
     path: Path,
     command: str,
