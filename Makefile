@@ -1,10 +1,13 @@
 # The two set-up commands of a fresh machine with only Python 3.11: `make sim` and `make test`.
+# `make check` (lint and the fast tests, about 2 minutes) is for every commit; `make test` is the
+# whole suite, what CI runs: the tests in parallel, then those that time themselves against the
+# wall clock on their own (tests/conftest.py says which are which).
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: sim test lint bench install report-check
+.PHONY: sim test check lint bench install report-check
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -16,9 +19,17 @@ install: $(STAMP)
 sim: $(STAMP)
 	$(VENV)/bin/ttbot sim
 
+WORKERS ?= 2
+
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(WORKERS) -m "not alone"
+	$(PY) -m pytest -q -m alone
+
+check: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(PY) -m pytest -q -n $(WORKERS) -m "not slow"
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -15,13 +15,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ttbot.schema import param
+
 
 @dataclass(frozen=True)
 class Clock:
-    """Simulated time from wall time; scale 1 is real time."""
+    """Simulated time from wall time; scale 1 is real time. The [clock] table: every process
+    reads its `now` from it (`ttbot sim --time-scale` and `ttbot up --sim` set it)."""
 
-    scale: float = 1.0  # simulated seconds per wall-clock second
-    epoch_s: float = 0.0  # the wall time [s] at which the two agree
+    scale: float = param(1.0, gt=0.0, le=1.0)  # simulated seconds per wall-clock second (< 1: a slowed simulation)
+    epoch_s: float = param(0.0, ge=0.0)  # the wall time [s] at which the two agree (every process shares it)
 
     def at(self, wall_s: float) -> float:
         """Simulated time [s] at wall time wall_s [s]."""

@@ -19,7 +19,8 @@ from ttbot.schema import param
 class Transform:
     """world_from_frame: translation [m] and roll-pitch-yaw [deg] (extrinsic x, y, z axes)."""
 
-    translation_m: tuple[float, float, float] = param()
+    translation_m: tuple[float, float, float] = param()  # the frame's origin in the world frame [m]
+    # roll, pitch, yaw of world_from_frame [deg] (extrinsic x, y, z)
     rpy_deg: tuple[float, float, float] = param(ge=-360.0, le=360.0)
 
     @property
@@ -34,3 +35,11 @@ class Transform:
     def from_world(self, points: np.ndarray) -> np.ndarray:
         """Points (..., 3) in the world frame -> this frame [m]."""
         return (np.asarray(points, float) - np.asarray(self.translation_m)) @ self.rotation
+
+
+@dataclass(frozen=True)
+class FramesConfig:
+    """The robot's frames as transforms world_from_frame."""
+
+    shoulder: Transform  # the robot's shoulder frame Os
+    landing: Transform  # the paper's landing frame Ow2: points [X height, Y along, Z across]

@@ -37,10 +37,10 @@ from ttbot.arm.knots import Trajectory
 from ttbot.arm.servo_correction import CorrectedStroke
 from ttbot.arm.servo_link import COMMAND, INTERNAL, ServoLink
 from ttbot.bus.messages import ArmCommand, ArmLease, ArmState, BallPrediction, Message
-from ttbot.config import Config
-from ttbot.config.loader import config_dir
+from ttbot.config import config_dir
 from ttbot.services.runtime import Node
 from ttbot.services.transport import runtime_dir
+from ttbot.settings import Config
 
 log = logging.getLogger("ttbot.arm")
 # how long a thread may hold the GIL while another waits (Python's default is 5 ms, more than a
@@ -61,7 +61,7 @@ class ArmNode(Node):
 
     def __init__(self, cfg: Config) -> None:
         self.arm = ArmModel(cfg.arm, cfg.frames.shoulder, config_dir())
-        self.link = ServoLink(can_config(cfg), self.arm, config_dir(), cfg.sim.clock)  # its times are `now`'s
+        self.link = ServoLink(can_config(cfg), self.arm, config_dir(), cfg.clock)  # its times are `now`'s
         self.tick_period_s = 1.0 / cfg.can.servo_rate_hz
         self.correction = cfg.servo_correction
         self.lease = Lease(cfg.safety.command_timeout_s)
@@ -80,10 +80,10 @@ class ArmNode(Node):
     # the cycle that reads it, a command takes over at a cycle): the loop wakes for its timer only
     read_at_tick = frozenset({"arm.command", "arm.lease", "ball.prediction"})
 
-    def inputs(self) -> dict[str, tuple[str, ...]]:
+    def inputs(self) -> tuple[str, ...]:
         if self.correction.enabled:
-            return {"fsm": ("arm.command", "arm.lease"), "tracker": ("ball.prediction",)}
-        return {"fsm": ("arm.command", "arm.lease")}
+            return ("arm.command", "arm.lease", "ball.prediction")
+        return ("arm.command", "arm.lease")
 
     def start(self, now: float) -> list[Message]:
         sys.setswitchinterval(SWITCH_INTERVAL_S)

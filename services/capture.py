@@ -22,8 +22,7 @@ import numpy as np
 
 from ttbot.bus.meaning import MeaningCheck
 from ttbot.bus.messages import BallObservation, Message, SimTruth
-from ttbot.config import Config
-from ttbot.config.loader import config_dir
+from ttbot.config import config_dir
 from ttbot.errors import DeviceError
 from ttbot.perception.camera import Camera
 from ttbot.perception.detect import BallDetector
@@ -32,6 +31,7 @@ from ttbot.perception.search import BallInView, LostSearch, PairOfFlight, PixelT
 from ttbot.perception.sources import FrameSource, SyntheticSource, open_source
 from ttbot.perception.triangulate import pair_by_time, triangulate
 from ttbot.services.runtime import Node
+from ttbot.settings import Config
 
 OUT_OF_SIGHT_M = np.array([0.0, 0.0, -10.0])  # where an empty scene's ball is drawn: below every camera's view
 
@@ -48,7 +48,7 @@ class CaptureNode(Node):
         for n in names:
             cam_cfg = cfg.cameras[n]
             renderer = (
-                Renderer(self.cameras[n], cfg.perception.render, cfg.physics.ball.radius_m, cam_cfg.exposure_s)
+                Renderer(self.cameras[n], cfg.sim.render, cfg.physics.ball.radius_m, cam_cfg.exposure_s)
                 if cam_cfg.source == "sim"
                 else None
             )
@@ -76,8 +76,8 @@ class CaptureNode(Node):
 
     latest_only = frozenset({"sim.truth"})
 
-    def inputs(self) -> dict[str, tuple[str, ...]]:
-        return {"sim": ("sim.truth",)} if self.simulated else {}
+    def inputs(self) -> tuple[str, ...]:
+        return ("sim.truth",) if self.simulated else ()
 
     def on_message(self, msg: Message, now: float) -> list[Message]:
         if not isinstance(msg, SimTruth):

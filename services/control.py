@@ -20,12 +20,12 @@ from typing import TYPE_CHECKING, Any
 import msgpack
 import zmq
 
-from ttbot.config.bus import BusConfig, BusOnly
+from ttbot.bus.config import BusConfig, BusOnly
 from ttbot.errors import TtbotError
 from ttbot.services.transport import Security, endpoint, operator_security
 
 if TYPE_CHECKING:
-    from ttbot.config import Config
+    from ttbot.settings import Config
 
 VERSION = 1
 MAX_REQUEST_BYTES = 64 << 10

@@ -25,12 +25,12 @@ from ttbot.arm.kinematics import ArmModel
 from ttbot.arm.servo_link import sim_drive_config
 from ttbot.arm.sim_drives import DriveBank
 from ttbot.bus.messages import Message
-from ttbot.config import Config
-from ttbot.config.loader import config_dir
+from ttbot.config import config_dir
 from ttbot.errors import DeviceError
 from ttbot.services.arm import can_config
 from ttbot.services.runtime import Node
 from ttbot.services.transport import runtime_dir
+from ttbot.settings import Config
 
 log = logging.getLogger("ttbot.drives")
 RECV_TIMEOUT_S = 0.005  # the thread looks at the heartbeat timer at least this often
@@ -53,8 +53,8 @@ class DrivesNode(Node):
         self._thread: threading.Thread | None = None
         self.errors = 0
 
-    def inputs(self) -> dict[str, tuple[str, ...]]:
-        return {}
+    def inputs(self) -> tuple[str, ...]:
+        return ()
 
     def _positions(self) -> list[int]:
         """Where the motors stand: as kept by the last run, else the waiting posture."""
@@ -77,7 +77,7 @@ class DrivesNode(Node):
             list(self.can.node_ids),
             eds,
             period,
-            sim_drive_config(self.can, self.cfg.sim.clock),
+            sim_drive_config(self.can, self.cfg.clock),
             self._positions(),
         )
         self._thread = threading.Thread(target=self._serve, args=(network,), name="drives-bus", daemon=True)

@@ -6,10 +6,10 @@ import logging
 
 from ttbot.arm.kinematics import ArmModel
 from ttbot.bus.messages import ArmState, BallPrediction, FsmState, Message, PlanReply
-from ttbot.config import Config
-from ttbot.config.loader import config_dir
+from ttbot.config import config_dir
 from ttbot.fsm.machine import RobotFsm
 from ttbot.services.runtime import Node
+from ttbot.settings import Config
 
 log = logging.getLogger("ttbot.fsm")
 
@@ -26,8 +26,8 @@ class FsmNode(Node):
     latest_only = frozenset({"ball.prediction", "arm.state"})
     read_at_tick = frozenset({"arm.state"})  # 250 Hz; the machine needs the newest at its tick
 
-    def inputs(self) -> dict[str, tuple[str, ...]]:
-        return {"tracker": ("ball.prediction",), "arm": ("arm.state",)}
+    def inputs(self) -> tuple[str, ...]:
+        return ("ball.prediction", "arm.state")
 
     def on_message(self, msg: Message, now: float) -> list[Message]:
         if isinstance(msg, BallPrediction):

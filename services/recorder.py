@@ -18,9 +18,9 @@ import time
 from pathlib import Path
 
 from ttbot.bus.messages import TOPICS, Message
-from ttbot.config import Config
 from ttbot.record.session import SessionWriter
 from ttbot.services.runtime import Node
+from ttbot.settings import Config
 
 log = logging.getLogger("ttbot.recorder")
 
@@ -51,13 +51,17 @@ class RecorderNode(Node):
         self.failure = ""  # the counter that says why: "fault_disk_full" or "fault_write_error"
         self.fault = ""  # why recording stopped ("" while it records)
 
-    def inputs(self) -> dict[str, tuple[str, ...]]:
+    def inputs(self) -> tuple[str, ...]:
+        return tuple(TOPICS)
+
+    def subscriptions(self, dataflow: dict[str, tuple[str, ...]]) -> dict[str, tuple[str, ...]]:
+        """Every topic of each recorded publisher (recorder.services), whatever the dataflow says."""
         return {service: tuple(TOPICS) for service in self.cfg.recorder.services}
 
     def start(self, now: float) -> list[Message]:
         path = session_path(self.cfg, now)
         try:
-            self.writer = SessionWriter(path, self.cfg.recorder.chunk_size_bytes, self.cfg.sim.time_scale)
+            self.writer = SessionWriter(path, self.cfg.recorder.chunk_size_bytes, self.cfg.clock.scale)
         except OSError as err:
             self._stop(path, err)
             return []

@@ -9,8 +9,8 @@ from typing import TYPE_CHECKING
 from ttbot.services.auth import OPERATOR
 
 if TYPE_CHECKING:  # the table itself imports nothing heavy: ttbot status reads it
-    from ttbot.config import Config
     from ttbot.services.runtime import Node
+    from ttbot.settings import Config
 
 SERVICES: dict[str, tuple[str, str]] = {
     "sim": ("ttbot.services.sim", "SimNode"),
@@ -25,7 +25,7 @@ SERVICES: dict[str, tuple[str, str]] = {
 # scheduling priority (nice) of each process. The plan path (fsm and strategy engine) first: on two
 # loaded cores a refined plan's answer waited for the CPU (p50 11 ms, at most 26 ms, for a 4.6 ms
 # plan) and 0-2 a 20-rally run came inside the stroke's freeze, played with the first plan's racket
-# (15-30 cm); at -5: p50 9 ms, at most 21 ms, none late (docs/realtime.md). Below 0 needs the
+# (15-30 cm); at -5: p50 9 ms, at most 21 ms, none late (docs/notes/realtime-runs.md). Below 0 needs the
 # privilege (systemd's Nice=, root); without it they run at 0. The recorder yields the CPU to all.
 NICE = {"sim": 0, "drives": 0, "arm": 0, "capture": 0, "tracker": 0, "fsm": -5, "strategy": -5, "recorder": 10}
 # SCHED_FIFO priorities, as the systemd drop-ins give them: the servo loop only. Putting the whole

@@ -49,7 +49,6 @@ import zmq
 
 from ttbot.bus.messages import TOPICS, Heartbeat, Message, PlanReply, PlanRequest
 from ttbot.bus.wire import Decoder, encode
-from ttbot.config import load_config
 from ttbot.errors import TtbotError
 from ttbot.services.control import decode_request, encode_reply
 from ttbot.services.transport import (
@@ -67,7 +66,7 @@ from ttbot.services.transport import (
 )
 
 if TYPE_CHECKING:
-    from ttbot.config import Config
+    from ttbot.settings import Config
 
 MAX_PLAN_CLIENTS = 4  # distinct plan requesters answered per batch (the robot has one: the fsm)
 LOGGED_PER_ERROR = 10  # an error type is logged this often, then at every power of ten of its count
@@ -89,8 +88,19 @@ class Node(ABC):
     # (simulated s; set by the service loop before each tick, 0 where a harness calls on_tick)
 
     @abstractmethod
-    def inputs(self) -> dict[str, tuple[str, ...]]:
-        """Publisher service name -> the topics taken from it."""
+    def inputs(self) -> tuple[str, ...]:
+        """The topics the node takes, by name; which service publishes each is config (bus.dataflow)."""
+
+    def subscriptions(self, dataflow: dict[str, tuple[str, ...]]) -> dict[str, tuple[str, ...]]:
+        """Publisher service -> the topics taken from it: each input topic from every service the
+        dataflow table names for it; a topic it names no publisher for is a TtbotError."""
+        out: dict[str, list[str]] = {}
+        for topic in self.inputs():
+            if not dataflow.get(topic):
+                raise TtbotError(f"{self.name}: input topic {topic!r} has no publisher in bus.dataflow")
+            for service in dataflow[topic]:
+                out.setdefault(service, []).append(topic)
+        return {service: tuple(topics) for service, topics in out.items()}
 
     def start(self, now: float) -> list[Message]:
         """Called once the sockets are up."""
@@ -267,10 +277,10 @@ class Service:
         self.claims: list[Claim] = []
         self.subs: list[Subscriber] = []
         bus = cfg.bus
-        self.clock = cfg.sim.clock  # simulated time (app/clock.py): the wall clock unless a simulation runs slowed
-        from ttbot.config.edge import edge_check  # the arm's model: here, so that ttbot status need not import it
+        self.clock = cfg.clock  # simulated time (app/clock.py): the wall clock unless a simulation runs slowed
+        from ttbot.settings import edge_check  # the arm's model: here, so that ttbot status need not import it
 
-        check = edge_check(cfg, [t for topics in node.inputs().values() for t in topics])  # what inputs must mean
+        check = edge_check(cfg, node.inputs())  # what inputs must mean
         try:
             self.security = security or Security.of(bus, node.name)
             self.security.authenticate(self.ctx, self.loop.on_readable)  # before any server socket binds
@@ -283,7 +293,7 @@ class Service:
                 self.security.serve(self.control, endpoint(bus.control_endpoints[node.name], bus), "control")
             )
             self.loop.on_readable(self.control, self._on_control)
-            for source, topics in node.inputs().items():
+            for source, topics in node.subscriptions(bus.dataflow).items():
                 if source not in bus.endpoints:
                     raise TtbotError(f"{node.name}: input service {source!r} has no endpoint in bus.endpoints")
                 address = endpoint(bus.endpoints[source], bus)
@@ -604,6 +614,8 @@ class Service:
 
 def run_service(node_factory: Callable[[Config], Node], files: Sequence[str], sets: Sequence[str]) -> int:
     """`ttbot service NAME`: build the node from the config and run it until SIGTERM."""
+    from ttbot.settings import load_config  # the whole schema: not for ttbot status, which imports this module
+
     cfg = load_config(files, sets)
     node = node_factory(cfg)
     setup_logging(node.name)

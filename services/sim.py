@@ -13,9 +13,9 @@ import numpy as np
 
 from ttbot.arm.kinematics import ArmModel
 from ttbot.bus.messages import ArmState, Message, SimEvent
-from ttbot.config import Config
-from ttbot.config.loader import config_dir
+from ttbot.config import config_dir
 from ttbot.services.runtime import Node
+from ttbot.settings import Config
 from ttbot.sim.opponent import opponent_balls
 from ttbot.sim.stub import PhysicsStub
 from ttbot.sim.world import true_physics
@@ -38,7 +38,7 @@ class SimNode(Node):
         self.stub = PhysicsStub(
             cfg.sim.rally,
             cfg.sim.opponent,
-            true_physics(cfg.physics, cfg.world),
+            true_physics(cfg.physics, cfg.sim.world),
             arm,
             LandingRegion.of(cfg.strategy.region),
             cfg.frames.landing,
@@ -51,8 +51,8 @@ class SimNode(Node):
     # before each tick that uses them: one wake-up per frame instead of one more per state (250 Hz)
     read_at_tick = frozenset({"arm.state"})
 
-    def inputs(self) -> dict[str, tuple[str, ...]]:
-        return {"arm": ("arm.state",)}
+    def inputs(self) -> tuple[str, ...]:
+        return ("arm.state",)
 
     def on_message(self, msg: Message, now: float) -> list[Message]:
         if isinstance(msg, ArmState):

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from ttbot.bus.messages import ArmCommand, BallLanding, Message, PlanReply, PlanRequest
-from ttbot.config import Config
 from ttbot.services.runtime import Node
+from ttbot.settings import Config
 from ttbot.strategy.learning import Learner
 from ttbot.strategy.memory import Memory, RecordBounds
 from ttbot.strategy.planner import Planner
@@ -45,8 +45,8 @@ class StrategyNode(Node):
         names = ("requests", "plans", "refusals", "plan_errors", "landings", "learned", "unmatched", "not_learned")
         self.count = dict.fromkeys(names, 0)
 
-    def inputs(self) -> dict[str, tuple[str, ...]]:
-        return {"tracker": ("ball.landing",), "fsm": ("arm.command",)}
+    def inputs(self) -> tuple[str, ...]:
+        return ("ball.landing", "arm.command")
 
     def on_message(self, msg: Message, now: float) -> list[Message]:
         if isinstance(msg, PlanRequest):

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from ttbot.bus.messages import BallObservation, Message
-from ttbot.config import Config
 from ttbot.services.runtime import Node
+from ttbot.settings import Config
 from ttbot.tracking.watch import BallWatch
 
 
@@ -14,8 +14,8 @@ class TrackerNode(Node):
     def __init__(self, cfg: Config) -> None:
         self.watch = BallWatch(cfg.physics, cfg.tracker, cfg.hitting)
 
-    def inputs(self) -> dict[str, tuple[str, ...]]:
-        return {"capture": ("ball.observation",)}
+    def inputs(self) -> tuple[str, ...]:
+        return ("ball.observation",)
 
     def on_message(self, msg: Message, now: float) -> list[Message]:
         return self.watch.observe(msg) if isinstance(msg, BallObservation) else []

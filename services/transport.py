@@ -39,11 +39,11 @@ from typing import Any
 import zmq
 from zmq.utils.monitor import parse_monitor_message
 
+from ttbot.bus.config import BusConfig
 from ttbot.bus.meaning import MeaningCheck
 from ttbot.bus.messages import Message
 from ttbot.bus.wire import Decoder, encode_stamped
 from ttbot.clock import REAL_TIME, Clock
-from ttbot.config.bus import BusConfig
 from ttbot.errors import TtbotError
 from ttbot.services.auth import OPERATOR, KeyRing, LoopZap, check_private, thread_zap
 from ttbot.services.timerfd import open_timer
@@ -431,7 +431,7 @@ class Loop:
 
     The poll is one `poll(2)` over the ZeroMQ sockets' file descriptors (ZMQ_FD), not zmq_poll:
     zmq_poll asks every socket for its events twice per wake-up, two system calls each, and a
-    wake-up of a loop is most of what a message costs here (docs/realtime.md). ZMQ_FD only says
+    wake-up of a loop is most of what a message costs here (docs/design/realtime.md). ZMQ_FD only says
     that a socket's events may have changed, and a send, a receive or a connect on the socket
     can take that news without delivering it, so the events (ZMQ_EVENTS) are looked at: of a
     socket whose descriptor is readable; of a socket after its handler ran (a handler that stopped

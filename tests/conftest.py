@@ -1,5 +1,12 @@
 """Shared fixtures: the default config and the data from elsewhere (skipped when absent); no test
-leaves a thread that would keep the interpreter from exiting."""
+leaves a thread that would keep the interpreter from exiting.
+
+Two markers sort the suite (applied here, from one table, so a test module stays about behaviour):
+- `slow`: a test that starts real processes, plays rallies or runs long searches (a second or
+  more each); `make check` leaves them out, `make test` runs them.
+- `alone`: a test that measures time against the wall clock (real-time rallies, timer wake-ups);
+  `make test` runs these after the parallel part, with nothing else on the cores.
+"""
 
 from __future__ import annotations
 
@@ -10,8 +17,58 @@ from pathlib import Path
 
 import pytest
 
-from ttbot.config import Config, load_config
+from ttbot.settings import Config, load_config
 from ttbot.sim.ball_states import shared_data_dir
+
+SLOW_MODULES = {
+    "arm/test_canopen.py",
+    "arm/test_eds_variants.py",
+    "arm/test_units.py",
+    "fuzz/test_fuzz_services.py",
+    "perception/test_calibration.py",
+    "record/test_recorder.py",
+    "services/test_arm_faults.py",
+    "services/test_arm_fuzz.py",
+    "services/test_arm_reset.py",
+    "services/test_auth.py",
+    "services/test_control.py",
+    "services/test_drives_process.py",
+    "tools/test_arm_probe.py",
+    "tools/test_keys_cmd.py",
+    "tools/test_record_commands.py",
+    "tools/test_sim_recording.py",
+    "tools/test_sim_system.py",
+    "tools/test_supervisor.py",
+    "tools/test_view.py",
+    "tracking/test_real_data.py",
+}
+SLOW_TESTS = {
+    "perception/test_perception.py::test_a_whole_flight_is_triangulated_within_3_mm_rms",
+    "sim/test_experiment.py::test_without_compensation_the_returns_land_long_like_the_papers",
+    "services/test_runtime.py::test_ttbot_status_exits_1_and_shows_the_reason_when_a_service_is_not_running",
+    "services/test_runtime.py::test_100k_malformed_messages_do_not_stop_the_other_inputs_nor_the_heartbeat",
+    "services/test_runtime.py::test_3000_plan_requests_do_not_silence_the_strategy_engine",
+    "services/test_runtime.py::test_a_service_drops_and_counts_malformed_messages_and_stops_on_sigterm",
+    "services/test_transport.py::test_a_service_process_beats_reloads_on_sighup_and_stops_cleanly_on_sigterm",
+    "tools/test_cli.py::test_config_check_accepts_the_default_and_reports_bad_config_in_one_line",
+    "tools/test_cli.py::test_the_operator_commands_load_neither_the_arm_model_nor_the_viewer",
+    "bus/test_wire_equivalence.py::test_mutated_bodies_get_the_old_decoders_decisions",
+}
+ALONE = {
+    "tools/test_sim_system.py",  # rallies at time scale 1: the robot's real-time figures
+    "services/test_transport.py::test_a_timer_tick_is_one_wake_up_of_the_loop_and_never_early",
+}
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    root = Path(__file__).parent
+    for item in items:
+        module = item.path.relative_to(root).as_posix()
+        test = f"{module}::{item.originalname}"
+        if module in SLOW_MODULES or test in SLOW_TESTS or module in ALONE or test in ALONE:
+            item.add_marker(pytest.mark.slow)
+        if module in ALONE or test in ALONE:
+            item.add_marker(pytest.mark.alone)
 
 
 @pytest.fixture(scope="session")

@@ -39,9 +39,8 @@ from ttbot.bus.messages import (
     SimTruth,
 )
 from ttbot.bus.wire import SCHEMA_VERSION, Decoder, encode
-from ttbot.config import Config
-from ttbot.config.edge import edge_check
 from ttbot.services.runtime import Harness, Node
+from ttbot.settings import Config, edge_check
 
 EXTREME_FLOATS = (1e300, -1e300, 5e-324, -5e-324, 1e150, -1e150, 1.7976931348623157e308, -0.0, 0.0, 1e-9, 1e9)
 EXTREME_INTS = (0, -1, 2**63 - 1, -(2**63), 2**31, 10**12)
@@ -121,7 +120,7 @@ class Edge:
 
     @staticmethod
     def of(node: Node, cfg: Config, extra_topics: Iterable[str] = ()) -> Edge:
-        topics = [t for ts in node.inputs().values() for t in ts] + list(extra_topics)
+        topics = list(node.inputs()) + list(extra_topics)
         return Edge(node, edge_check(cfg, topics))
 
     def __post_init__(self) -> None:

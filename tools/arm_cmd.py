@@ -10,7 +10,8 @@ import numpy as np
 
 from ttbot.arm.kinematics import ArmModel
 from ttbot.arm.posture import PostureResult, search
-from ttbot.config import Config, config_dir
+from ttbot.config import config_dir
+from ttbot.settings import Config
 
 
 def register(sub, common: argparse.ArgumentParser) -> dict:

@@ -1,8 +1,9 @@
 """`ttbot bench`: named benchmark cases, warm-up, repeated runs, median and p90.
 
-A case is a setup function taking the config and returning the callable to time (one
-operation per call). Cases are named by area ("physics.plane_crossing"); each area's module
-lists its cases in CASES. Speed targets are checked here, never in timed tests.
+A case (tools/bench_case.py) is a setup function taking the config and returning the callable
+to time (one operation per call). Cases are named by area ("physics.plane_crossing"); each
+area's bench_* module lists its cases in CASES, and all_cases() here collects them. Speed
+targets are checked here, never in timed tests.
 """
 
 from __future__ import annotations
@@ -17,20 +18,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ttbot.config import Config
-
-Setup = Callable[[Config], Callable[[], object]]
-
-
-@dataclass(frozen=True)
-class Case:
-    name: str
-    setup: Setup | None  # None: a case of figures only (measured elsewhere, e.g. across processes)
-    target_s: float | None = None  # the median (or, for a figures-only case, the p99) the issue asks for
-    figures: Callable[[Config], dict] | None = None  # accuracy figures reported with the case
+from ttbot.settings import Config
+from ttbot.tools.bench_case import Case
 
 
 def all_cases() -> list[Case]:
+    """Every area's cases. Their modules are imported here, when the bench runs: every command imports this one."""
     from ttbot.tools import (
         bench_arm,
         bench_bus,

@@ -15,9 +15,10 @@ from ttbot.arm.knots import Trajectory
 from ttbot.arm.servo_correction import CorrectedStroke
 from ttbot.arm.strike import face_centre, plan_strike
 from ttbot.bus.messages import ArmCommand, BallPrediction
-from ttbot.config import Config, config_dir
+from ttbot.config import config_dir
 from ttbot.errors import PlanningRefusal
-from ttbot.tools.bench import Case
+from ttbot.settings import Config
+from ttbot.tools.bench_case import Case
 
 
 def _targets(cfg: Config) -> tuple[ArmModel, list[tuple[np.ndarray, np.ndarray]]]:

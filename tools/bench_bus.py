@@ -21,11 +21,10 @@ import zmq
 
 from ttbot.bus.messages import ArmCommand, ArmState, BallPrediction, Message
 from ttbot.bus.wire import Decoder, encode_stamped
-from ttbot.config import Config
-from ttbot.config.edge import edge_check
 from ttbot.services.auth import KeyRing, create_keys
 from ttbot.services.transport import Publisher, Security, Subscriber
-from ttbot.tools.bench import Case
+from ttbot.settings import Config, edge_check
+from ttbot.tools.bench_case import Case
 
 HOPS = 400  # messages timed, at RATE_HZ
 RATE_HZ = 200.0

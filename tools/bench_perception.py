@@ -6,18 +6,18 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ttbot.config import Config
 from ttbot.perception.camera import Camera
 from ttbot.perception.detect import BallDetector
 from ttbot.perception.render import Renderer
 from ttbot.perception.triangulate import triangulate
-from ttbot.tools.bench import Case
+from ttbot.settings import Config
+from ttbot.tools.bench_case import Case
 
 
 def _stereo_roi(cfg: Config) -> Callable[[], object]:
     cams = [Camera.of(n, cfg.cameras[n]) for n in ("ca", "cb")]
     p, v = np.array([0.1, 0.3, 0.3]), np.array([0.0, -6.0, 1.0])
-    frames = [Renderer(c, cfg.perception.render, cfg.physics.ball.radius_m, 0.001).render(p, v) for c in cams]
+    frames = [Renderer(c, cfg.sim.render, cfg.physics.ball.radius_m, 0.001).render(p, v) for c in cams]
     predicted = [c.project(p[None])[0] + 2.0 for c in cams]  # the tracker's prediction, a little off
     det = BallDetector(cfg.perception.detector)
 

@@ -7,11 +7,11 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ttbot.config import Config
 from ttbot.physics.prediction import plane_crossing
 from ttbot.physics.trajectory import Stop, cross_plane_batch
+from ttbot.settings import Config
 from ttbot.sim.ball_states import BallStates, load_ball_states, shared_data_dir
-from ttbot.tools.bench import Case
+from ttbot.tools.bench_case import Case
 
 
 def incoming_balls(cfg: Config, n: int) -> BallStates:

@@ -8,13 +8,13 @@ from dataclasses import replace
 
 import numpy as np
 
-from ttbot.config import Config
 from ttbot.physics.model import BallState
+from ttbot.settings import Config
 from ttbot.strategy.dwa import DwaEstimator
 from ttbot.strategy.learning import Learner, features_of
 from ttbot.strategy.memory import Memory, ReturnRecord
 from ttbot.strategy.planner import Planner
-from ttbot.tools.bench import Case
+from ttbot.tools.bench_case import Case
 
 
 def _synthetic_records(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -59,7 +59,7 @@ def _plan(cfg: Config) -> Callable[[], object]:
         )
     planner = Planner(cfg.strategy, cfg.physics, cfg.frames.landing, learner)
     balls = itertools.cycle([BallState.of(0.0, row[:3], row[3:]) for row in pv[:200]])
-    return lambda: planner.plan(next(balls), cfg.mode, cid=cfg.experiment.cid)
+    return lambda: planner.plan(next(balls), cfg.mode, cid=cfg.sim.experiment.cid)
 
 
 CASES = [

@@ -17,11 +17,12 @@ import numpy as np
 from ttbot.arm.kinematics import ArmModel
 from ttbot.bus.messages import BallPrediction
 from ttbot.bus.wire import encode
-from ttbot.config import Config, config_dir
+from ttbot.config import config_dir
 from ttbot.fsm.machine import RobotFsm
+from ttbot.settings import Config
 from ttbot.strategy.planner import Planner
 from ttbot.strategy.requests import answer
-from ttbot.tools.bench import Case
+from ttbot.tools.bench_case import Case
 
 SIM_RALLIES = 5
 

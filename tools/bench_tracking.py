@@ -8,7 +8,7 @@ tracker`: the spin prior, spin_prior.py), then this tracker
 and the polynomial baseline (baseline.py) scored on both halves at 100, 200 and 300 ms before
 the crossing of y = -1.2 m; for spindoe also the spin estimate against the measured spins.
 The flight model's other constants (lift, friction) are the default config's, fitted on the
-spindoe fitting half with its measured spins (docs/tracking.md).
+spindoe fitting half with its measured spins (docs/design/tracking.md).
 
 tracking.long_recording: `ttbot predict` over a recording of 10^6 rows (model flights at 200 Hz
 with 3 mm noise, 0.3 s apart), its wall time and rate.
@@ -31,11 +31,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ttbot.config import Config
 from ttbot.physics.model import BallState, PhysicsParams
 from ttbot.physics.trajectory import Stop, fly
+from ttbot.settings import Config
 from ttbot.sim.ball_states import shared_data_dir
-from ttbot.tools.bench import Case
+from ttbot.tools import predict_cmd
+from ttbot.tools.args import command_parser, run_command
+from ttbot.tools.bench_case import Case
 from ttbot.tracking.evaluation import evaluate, spin_summary, summarise
 from ttbot.tracking.filter import BallTracker, TrackerConfig
 from ttbot.tracking.flight_fit import fit_flights
@@ -200,8 +202,6 @@ PREDICT_FILE_ROWS = 1_000_000
 
 
 def _predict_file_figures(cfg: Config) -> dict:
-    from ttbot.tools.cli import main
-
     rng = np.random.default_rng(1)
     flights = []
     for _ in range(50):
@@ -221,7 +221,7 @@ def _predict_file_figures(cfg: Config) -> dict:
                 rows, t0 = rows + len(p), times[-1] + 0.3
         start = time.perf_counter()
         with contextlib.redirect_stdout(io.StringIO()) as out, contextlib.redirect_stderr(io.StringIO()) as err:
-            code = main(["predict", "--input", str(path)])
+            code = run_command(*command_parser([predict_cmd]), ["predict", "--input", str(path)])
         seconds = time.perf_counter() - start
     lines = out.getvalue().count("\n")
     return {

@@ -26,9 +26,9 @@ import numpy as np
 import zmq
 
 from ttbot.bus.messages import ArmState, BallObservation, BallPrediction, Heartbeat, SimTruth
-from ttbot.config import Config
 from ttbot.services.transport import Publisher, Security, endpoint
-from ttbot.tools.bench import Case
+from ttbot.settings import Config
+from ttbot.tools.bench_case import Case
 from ttbot.tools.export_cmd import scene_builder
 from ttbot.tools.proc_cpu import cpu_s
 

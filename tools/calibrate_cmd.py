@@ -26,10 +26,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ttbot.config import Config
 from ttbot.errors import ConfigError
 from ttbot.perception.camera import write_calibration
 from ttbot.perception.chessboard import calibrate_intrinsics, calibrate_stereo
+from ttbot.settings import Config
 from ttbot.tracking.flight_fit import BOUNDS, fit_flights
 from ttbot.tracking.recorded import Recorded, RowCounts, read_flights, read_spins
 from ttbot.tracking.spin_prior import CANDIDATES_RADPS, HORIZON_S, MIN_SCORED, choose_spin_prior

@@ -13,10 +13,11 @@ from ttbot.arm.kinematics import ArmModel
 from ttbot.arm.probe import NodeReport, probe
 from ttbot.arm.servo_link import sim_drive_config
 from ttbot.arm.sim_drives import DriveBank
-from ttbot.config import Config, config_dir
+from ttbot.config import config_dir
 from ttbot.errors import DeviceError
 from ttbot.services.arm import can_config
 from ttbot.services.control import request
+from ttbot.settings import Config
 
 
 def register(sub, common: argparse.ArgumentParser) -> dict:
@@ -86,7 +87,7 @@ def run_probe(args: argparse.Namespace, cfg: Config) -> int:
                 list(can.node_ids),
                 config_dir() / can.eds,
                 period,
-                sim_drive_config(can, cfg.sim.clock),
+                sim_drive_config(can, cfg.clock),
                 counts,
             )
         reports = probe(network, args.listen)

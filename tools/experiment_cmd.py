@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ttbot.config import Config
 from ttbot.errors import ConfigError
+from ttbot.settings import Config
 from ttbot.sim.ball_states import load_ball_states, shared_data_dir
 from ttbot.sim.experiment import ExperimentResult, run_experiment
 from ttbot.sim.robustness import check_targets, draw_world
@@ -39,7 +39,8 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
     summary = result.summary()
     target_y = result.floor.target_yz[0]
     print(
-        f"target Y = {target_y:.3f} m (Cid {cfg.experiment.cid}), {cfg.experiment.offline_returns} offline returns, "
+        f"target Y = {target_y:.3f} m (Cid {cfg.sim.experiment.cid}), "
+        f"{cfg.sim.experiment.offline_returns} offline returns, "
         f"memory {len(result.learner.memory)} records, {seconds:.1f} s"
     )
     print(f"{'condition':<10} {'n':>5} {'mean Y (m)':>11} {'std Y (m)':>10} {'mean error (m)':>15} {'hit rate':>9}")
@@ -59,21 +60,21 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
 
 def _worlds(args: argparse.Namespace, cfg: Config, balls) -> int:
     """The experiment on each of N drawn worlds: its figures and which of the targets hold."""
-    missing = {"none", "xy", "full"} - set(cfg.experiment.conditions)
+    missing = {"none", "xy", "full"} - set(cfg.sim.experiment.conditions)
     if missing:
-        raise ConfigError("experiment.conditions", "none, xy and full for the targets", sorted(missing))
-    rng = np.random.default_rng(cfg.experiment.seed)
+        raise ConfigError("sim.experiment.conditions", "none, xy and full for the targets", sorted(missing))
+    rng = np.random.default_rng(cfg.sim.experiment.seed)
     rows = []
     head = f"{'world':<6} {'drag':>5} {'table e':>7} {'rubber':>6} {'bias deg':>12} {'noise':>5} | "
     print(head + f"{'none std':>8} {'xy err':>7} {'full err':>8} {'full std':>8} {'floor':>6} {'hits':>6} | targets")
     for k in range(args.worlds):
-        world = draw_world(cfg.world, cfg.physics.table.restitution, rng)
-        summary = run_experiment(replace(cfg, world=world), balls).summary()
+        world = draw_world(cfg.sim.world, cfg.physics.table.restitution, rng)
+        summary = run_experiment(replace(cfg, sim=replace(cfg.sim, world=world)), balls).summary()
         targets = check_targets(summary)
         rows.append({"world": asdict(world), "summary": summary, "targets": targets})
         c = summary["conditions"]
-        rubber = world.racket_restitution_table[0][1] / cfg.world.racket_restitution_table[0][1]
-        noise = world.motion_sigma_speed / cfg.world.motion_sigma_speed
+        rubber = world.racket_restitution_table[0][1] / cfg.sim.world.racket_restitution_table[0][1]
+        noise = world.motion_sigma_speed / cfg.sim.world.motion_sigma_speed
         failed = [name for name, ok in targets.items() if not ok]
         print(
             f"{k + 1:<6} {world.k_d_scale:>5.2f} {world.table_restitution_scale:>7.3f} {rubber:>6.3f} "

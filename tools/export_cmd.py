@@ -17,8 +17,9 @@ import foxglove
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 from ttbot.arm.kinematics import ArmModel
-from ttbot.config import Config, config_dir
+from ttbot.config import config_dir
 from ttbot.record.session import PROFILE, RecordingError, read_complete
+from ttbot.settings import Config
 from ttbot.strategy.region import LandingRegion
 from ttbot.viz.channels import ViewChannels
 from ttbot.viz.scene import INPUTS, SceneBuilder, view_topics

@@ -11,10 +11,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ttbot.config import Config
 from ttbot.services.auth import create_keys
 from ttbot.services.registry import key_names
 from ttbot.services.transport import keys_dir
+from ttbot.settings import Config
 
 
 def register(sub, common: argparse.ArgumentParser) -> dict:

@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ttbot.config import Config
 from ttbot.errors import ConfigError
 from ttbot.physics.trajectory import Stop, cross_plane_batch
+from ttbot.settings import Config
 from ttbot.tracking.filter import BallTracker
 from ttbot.tracking.recorded import RowCounts, read_chunks
 

@@ -6,8 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
-from ttbot.config import Config
 from ttbot.record.recover import recover
+from ttbot.settings import Config
 
 
 def register(sub, common: argparse.ArgumentParser) -> dict:

@@ -21,12 +21,12 @@ import zmq
 
 from ttbot.arm.kinematics import ArmModel
 from ttbot.bus.messages import ArmState, BallObservation, BallPrediction, FsmState, PlanReply, PlanRequest
-from ttbot.config import Config
-from ttbot.config.loader import config_dir
+from ttbot.config import config_dir
 from ttbot.errors import TtbotError
 from ttbot.fsm.machine import RobotFsm
 from ttbot.record.session import SessionReader
 from ttbot.services.transport import Publisher, Security, endpoint
+from ttbot.settings import Config
 from ttbot.strategy.planner import Planner
 from ttbot.strategy.requests import answer
 from ttbot.tracking.watch import BallWatch

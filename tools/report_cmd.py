@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ttbot.config import Config
 from ttbot.errors import TtbotError
 from ttbot.record import report
 from ttbot.record.session import read_complete, session_files
+from ttbot.settings import Config
 from ttbot.strategy.designation import to_world
 from ttbot.strategy.region import LandingRegion
 

@@ -14,18 +14,18 @@ import signal
 import time
 from typing import TYPE_CHECKING
 
-from ttbot.config.bus import BusOnly
+from ttbot.bus.config import BusOnly
 from ttbot.errors import TtbotError
 from ttbot.services.auth import create_keys
 from ttbot.services.control import ask_all, request
 from ttbot.services.registry import NICE, ROBOT, SERVICES, SIMULATION, factory, key_names, realtime
 from ttbot.services.runtime import run_service
 from ttbot.services.transport import keys_dir, runtime_dir
-from ttbot.tools.cli import overlays
+from ttbot.tools.args import overlays
 from ttbot.tools.supervisor import Child, Supervisor
 
 if TYPE_CHECKING:
-    from ttbot.config import Config
+    from ttbot.settings import Config
 
 UP_FILE = "up.json"  # in the runtime folder: what `ttbot up` runs (its pid and the services)
 
@@ -71,8 +71,8 @@ def session_keys(cfg: Config) -> list[str]:
 def run_up(args: argparse.Namespace, cfg: Config) -> int:
     names = list(SIMULATION if args.sim else ROBOT)
     sets = list(args.set)
-    if args.sim:  # a slowed simulation (--set sim.time_scale=S) slows every process from the same instant
-        sets += ["can.simulated=true", f"sim.clock_epoch_s={time.time()!r}"]
+    if args.sim:  # a slowed simulation (--set clock.scale=S) slows every process from the same instant
+        sets += ["can.simulated=true", f"clock.epoch_s={time.time()!r}"]
         made = session_keys(cfg)
         if made:
             print(f"ttbot up: made key pairs in {keys_dir(cfg.bus)} ({', '.join(made)})", flush=True)

@@ -22,14 +22,14 @@ import zmq
 
 from ttbot.arm.servo_link import IN_PROCESS
 from ttbot.bus.messages import Heartbeat, SimEvent
-from ttbot.config import Config, load_config
 from ttbot.errors import TtbotError
 from ttbot.record import figures
 from ttbot.record.session import RecordingError, SessionReader, session_files
 from ttbot.record.summary import HIT_NEAR_S, SILENT_S, SessionSummary, summarise
 from ttbot.services.registry import DEVICES, NICE, ROBOT, realtime
 from ttbot.services.transport import Subscriber, endpoint, operator_security
-from ttbot.tools.cli import overlays
+from ttbot.settings import Config, load_config
+from ttbot.tools.args import overlays
 from ttbot.tools.proc_cpu import CpuMeter
 from ttbot.tools.report_cmd import table_geometry
 from ttbot.tools.service_cmd import config_argv, session_keys
@@ -51,7 +51,7 @@ def register(sub, common: argparse.ArgumentParser) -> dict:
         type=float,
         default=None,
         help="simulated seconds per wall second, at most 1: below 1 the whole simulation runs that much "
-        "slower, for a host too slow to run it in real time (default: sim.time_scale, 1)",
+        "slower, for a host too slow to run it in real time (default: clock.scale, 1)",
     )
     p.add_argument("--json", action="store_true", help="one JSON object on the last line")
     p.add_argument("--out", default=None, help="folder for the recording, logs and plot (default data_dir/sessions)")
@@ -87,10 +87,10 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
         f'recorder.file="{recording}"',
         f'bus.runtime_dir="{runtime}"',
         "can.simulated=true",
-        f"sim.clock_epoch_s={time.time()!r}",  # every process slows from the same instant
+        f"clock.epoch_s={time.time()!r}",  # every process slows from the same instant
     ]
     if args.time_scale is not None:
-        extra.append(f"sim.time_scale={args.time_scale!r}")
+        extra.append(f"clock.scale={args.time_scale!r}")
     if not args.keep_memory:  # a session learns from nothing unless told: its outcome does not depend on earlier runs
         extra.append(f'paths.data_dir="{out_dir / f"sim-{stamp}-data"}"')
     cfg = load_config(overlays(args), [*args.set, *extra])
@@ -130,9 +130,9 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
                 problems.append(f"the physics stub was not running after {START_TIMEOUT_S:.0f} s")
             pids = {name: c.proc.pid for name, c in sup.children.items() if c.proc is not None}
             meter.start(pids, time.monotonic())
-            slowed = f", slowed to {cfg.sim.time_scale:g} of real time" if cfg.sim.time_scale != 1.0 else ""
+            slowed = f", slowed to {cfg.clock.scale:g} of real time" if cfg.clock.scale != 1.0 else ""
             say(f"ttbot sim: {args.rallies} rallies of at most {args.max_rally} returns, {cfg.mode.name} mode{slowed}")
-            done = _play(sub, sup, args, cfg.sim.time_scale, say, problems, render)
+            done = _play(sub, sup, args, cfg.clock.scale, say, problems, render)
             cpu = meter.shares(
                 {name: c.proc.pid for name, c in sup.children.items() if c.proc is not None}, time.monotonic()
             )
@@ -144,13 +144,13 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
     summary, files = _summarise_recordings(recording, problems)
     result = summary.as_dict() | {
         "mode": cfg.mode.name,
-        "time_scale": cfg.sim.time_scale,  # times in the summary are simulated seconds
+        "time_scale": cfg.clock.scale,  # times in the summary are simulated seconds
         "recording": str(recording),
         "recordings": [str(f) for f in files],  # the recorder's restarts each wrote a file of their own
         "completed": done,
     }
     if cpu:
-        result["cpu"] = cpu_summary(cpu, render, cfg.sim.time_scale)
+        result["cpu"] = cpu_summary(cpu, render, cfg.clock.scale)
     if problems:
         result["problems"] = problems
     plot = out_dir / f"sim-{stamp}-landings.png"

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from ttbot.config import Config
 from ttbot.errors import ConfigError, Described
+from ttbot.settings import Config
 from ttbot.strategy.designation import to_world
 from ttbot.strategy.planner import Planner
 from ttbot.strategy.region import LandingRegion

@@ -9,9 +9,9 @@ systemd drop-ins give them; a refusal is reported once and the child runs at nor
 
 Fork server: a fresh interpreter spends about a second (more on a loaded 2-core host) importing
 numpy, scipy, pinocchio, OpenCV and canopen before a service does anything. With `fork_server`
-the supervisor starts one zygote process that imports every service's modules once and then
-only forks: a (re)start is a fork of that state, then `ttbot service NAME` as usual (the config
-is read again, the node built afresh). The zygote opens no sockets, no ZeroMQ context and no
+the supervisor starts one zygote process (tools/zygote.py) that imports every service's modules
+once and then only forks: a (re)start is a fork of that state, then `ttbot service NAME` as
+usual (the config is read again, the node built afresh). The zygote opens no sockets, no ZeroMQ context and no
 threads of its own before it forks (the BLAS and OpenCV worker pools that their imports start
 handle fork themselves), and it clears its signal handlers in the child. It forks twice, and
 the supervisor is the children's subreaper (PR_SET_CHILD_SUBREAPER), so each service is the
@@ -43,7 +43,6 @@ import socket
 import subprocess
 import sys
 import time
-import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -52,7 +51,6 @@ MAX_BACKOFF_S = 10.0
 STABLE_S = 10.0  # a child that ran this long and then died is restarted at once again
 ZYGOTE_READY_S = 120.0  # the zygote's imports on a loaded host
 PR_SET_CHILD_SUBREAPER = 36
-PR_SET_NAME = 15
 
 
 class Proc:
@@ -105,7 +103,7 @@ class Child:
     started: float = field(default=0.0)
 
 
-def _schedule(nice: int, priority: int) -> None:
+def schedule(nice: int, priority: int) -> None:
     """In the child before it runs: its nice level and real-time priority. A level below 0 needs
     the privilege (systemd's Nice=, root); without it the service runs at the normal level and
     its log says so."""
@@ -119,7 +117,7 @@ def _schedule(nice: int, priority: int) -> None:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 
 
-def _prctl(option: int, arg: int | bytes) -> bool:
+def prctl(option: int, arg: int | bytes) -> bool:
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         return libc.prctl(option, arg, 0, 0, 0) == 0
@@ -129,7 +127,7 @@ def _prctl(option: int, arg: int | bytes) -> bool:
 
 def become_subreaper() -> bool:
     """Orphaned descendants are re-parented to this process (Linux prctl); False where not possible."""
-    return _prctl(PR_SET_CHILD_SUBREAPER, 1)
+    return prctl(PR_SET_CHILD_SUBREAPER, 1)
 
 
 class ForkServer:
@@ -137,7 +135,7 @@ class ForkServer:
 
     def __init__(self, timeout_s: float = ZYGOTE_READY_S) -> None:
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        code = f"from ttbot.tools.supervisor import zygote; zygote({theirs.fileno()})"
+        code = f"from ttbot.tools.zygote import zygote; zygote({theirs.fileno()})"
         self.proc = subprocess.Popen([sys.executable, "-c", code], pass_fds=(theirs.fileno(),))
         theirs.close()
         self.sock = ours
@@ -167,95 +165,6 @@ class ForkServer:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
-
-
-def zygote(fd: int) -> None:
-    """The fork server's process: import everything once, then fork a service per request."""
-    sock = socket.socket(fileno=fd)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the supervisor's to handle; EOF ends us
-    try:
-        from ttbot.services.registry import SERVICES, factory
-        from ttbot.tools.cli import build_parser
-
-        build_parser()  # every command's module
-        for name in SERVICES:
-            factory(name)  # every service's module, and what they import
-        threads = len(os.listdir("/proc/self/task")) if os.path.isdir("/proc/self/task") else 0
-        sock.send(json.dumps({"ready": True, "threads": threads}).encode())
-    except Exception as err:  # the supervisor falls back to exec and says why
-        sock.send(json.dumps({"ready": False, "error": f"{type(err).__name__}: {err}"}).encode())
-        return
-    while True:
-        try:
-            data, fds, _, _ = socket.recv_fds(sock, 65536, 2)
-        except OSError:
-            return
-        if not data:
-            return
-        try:
-            request = json.loads(data)
-            pid = _fork_service(sock, request, fds)
-            sock.send(json.dumps({"pid": pid}).encode())
-        except Exception as err:  # a bad request or a failed fork: said, and we serve on
-            sock.send(json.dumps({"error": f"{type(err).__name__}: {err}"}).encode())
-        finally:
-            for f in fds:
-                os.close(f)
-
-
-def _fork_service(sock: socket.socket, request: dict, fds: list[int]) -> int:
-    """Fork twice (the middle process exits at once, so the service is re-parented to the
-    supervisor, our subreaper); the service's pid."""
-    read, write = os.pipe()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    middle = os.fork()
-    if middle == 0:
-        try:
-            os.close(read)
-            service = os.fork()
-            if service == 0:
-                os.close(write)
-                _run_forked(sock, request, fds)
-            os.write(write, str(service).encode())
-        finally:
-            os._exit(0)
-    os.close(write)
-    pid = int(os.read(read, 32) or b"0")
-    os.close(read)
-    os.waitpid(middle, 0)
-    if not pid:
-        raise OSError("fork failed")
-    return pid
-
-
-def _run_forked(sock: socket.socket, request: dict, fds: list[int]) -> None:
-    """In the forked service: its own stdio, default signals, its priority, then `ttbot service ...`."""
-    code = 1
-    try:
-        sock.close()
-        os.dup2(fds[0], 1)
-        os.dup2(fds[1], 2)
-        for f in fds:
-            os.close(f)
-        for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGCHLD, signal.SIGPIPE):
-            signal.signal(sig, signal.SIG_DFL)
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        _schedule(int(request["nice"]), int(request["priority"]))
-        _prctl(PR_SET_NAME, f"ttbot-{request['argv'][1]}"[:15].encode())  # what ps -o comm and top show
-        from ttbot.tools.cli import main
-
-        sys.argv = ["ttbot", *request["argv"]]
-        code = main(request["argv"])
-    except SystemExit as done:
-        code = done.code if isinstance(done.code, int) else 1
-    except BaseException:
-        traceback.print_exc()
-    finally:
-        with contextlib.suppress(Exception):
-            sys.stdout.flush()
-            sys.stderr.flush()
-        os._exit(code)
 
 
 class Supervisor:
@@ -317,7 +226,7 @@ class Supervisor:
                 argv,
                 stdout=child.log,
                 stderr=subprocess.STDOUT if child.log is not None else None,
-                preexec_fn=(lambda: _schedule(nice, priority)) if nice or priority else None,
+                preexec_fn=(lambda: schedule(nice, priority)) if nice or priority else None,
             )
         child.started = time.monotonic()
         if priority and os.sched_getscheduler(child.proc.pid) != os.SCHED_FIFO and not child.restarts:

@@ -22,10 +22,10 @@ import time
 import foxglove
 import zmq
 
-from ttbot.config import Config
 from ttbot.errors import TtbotError
 from ttbot.services.runtime import setup_logging
 from ttbot.services.transport import Subscriber, endpoint, operator_security
+from ttbot.settings import Config
 from ttbot.tools.export_cmd import scene_builder
 from ttbot.viz.channels import ViewChannels
 from ttbot.viz.scene import INPUTS, view_topics
@@ -103,7 +103,7 @@ def _serve(
     cfg: Config, channels: ViewChannels, listener: Subscriptions, ctx: zmq.Context, stopping: list, security
 ) -> None:
     builder = scene_builder(cfg)
-    clock = cfg.sim.clock
+    clock = cfg.clock
     addresses = [endpoint(e, cfg.bus) for e in cfg.bus.endpoints.values()]
     batch_s = 0.5 / cfg.viewer.scene_rate_hz  # the bus is drained at twice the scene rate
     sub: Subscriber | None = None

@@ -31,11 +31,11 @@ AUTO_KINDS = ("communication", "command", "timing")
 class SafetyConfig:
     """The arm's watchdogs and fault clearing."""
 
-    command_timeout_s: float = param(gt=0.0, le=1.0)  # a stroke in motion stops when the fsm's lease is older [s]
-    auto_reset: bool  # communication, command and timing faults may clear by themselves
-    auto_reset_after_s: float = param(ge=0.0, le=60.0)  # ... after the arm stood this long with the cause gone [s]
-    auto_reset_max: int = param(ge=0, le=100)  # ... at most this many times per window
-    auto_reset_window_s: float = param(gt=0.0, le=3600.0)
+    command_timeout_s: float = param(0.1, gt=0.0, le=1.0)  # a stroke in motion stops when the fsm's lease is older [s]
+    auto_reset: bool = True  # communication, command and timing faults may clear by themselves
+    auto_reset_after_s: float = param(1.0, ge=0.0, le=60.0)  # ... after the arm stood this long with the cause gone [s]
+    auto_reset_max: int = param(3, ge=0, le=100)  # ... at most this many times per window
+    auto_reset_window_s: float = param(60.0, gt=0.0, le=3600.0)  # the window of auto_reset_max [s]
 
 
 class AutoReset:

@@ -20,19 +20,19 @@ from ttbot.physics.contact import cross
 from ttbot.schema import param
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class ArmConfig:
     """The arm model, its limits and the inverse kinematics settings."""
 
     urdf: str  # relative to the config folder
-    racket_frame: str
-    acceleration_limit_radps2: tuple[float, ...] = param(length=7, gt=0.0)
+    racket_frame: str  # the URDF frame at the racket's face centre
+    acceleration_limit_radps2: tuple[float, ...] = param(length=7, gt=0.0)  # per joint [rad/s^2] (the URDF has none)
     waiting_deg: tuple[float, ...] = param(length=7)  # the waiting posture (paper section 2)
-    ik_iterations: int = param(ge=1, le=1000)
-    ik_damping: float = param(gt=0.0)
-    ik_tolerance_m: float = param(gt=0.0)  # position tolerance; the normal's is this per metre [rad]
-    ik_nullspace_gain: float = param(ge=0.0, le=1.0)
-    contact_slack_m: float = param(ge=0.0, le=0.06)  # the ball may meet the face this far off its centre
+    ik_iterations: int = param(100, ge=1, le=1000)  # damped least squares IK's iterations at most
+    ik_damping: float = param(0.02, gt=0.0)  # damped least squares IK's lambda
+    ik_tolerance_m: float = param(0.0001, gt=0.0)  # position tolerance; the normal's is this per metre [rad]
+    ik_nullspace_gain: float = param(0.1, ge=0.0, le=1.0)  # pull towards the waiting posture in the null space
+    contact_slack_m: float = param(0.05, ge=0.0, le=0.06)  # the ball may meet the face this far off its centre
 
 
 @dataclass(frozen=True)

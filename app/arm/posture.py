@@ -25,11 +25,13 @@ from ttbot.schema import param
 class PostureConfig:
     """The joint box of the grid search and the joint-limit penalty."""
 
-    lower_deg: tuple[float, ...] = param(length=7)
-    upper_deg: tuple[float, ...] = param(length=7)
-    step_deg: float = param(gt=0.0, le=90.0)
-    mu: float = param(gt=0.0)  # sharpness of the penalty
-    rho: float = param(gt=0.0)  # keeps the product positive at a limit
+    # the paper's joint box
+    lower_deg: tuple[float, ...] = param((30.0, -60.0, 80.0, 60.0, 80.0, -10.0, 25.0), length=7)
+    # the joint box's upper corner [deg]
+    upper_deg: tuple[float, ...] = param((60.0, -30.0, 100.0, 100.0, 100.0, 10.0, 45.0), length=7)
+    step_deg: float = param(5.0, gt=0.0, le=90.0)  # 7 * 7 * 5 * 9 * 5 * 5 * 5 = 275,625 configurations
+    mu: float = param(40000.0, gt=0.0)  # sharpness of the penalty
+    rho: float = param(0.01, gt=0.0)  # keeps the product positive at a limit
 
 
 @dataclass(frozen=True)

@@ -38,14 +38,16 @@ KEPT = 3  # blends kept: the newest and the two before it (the setpoints just be
 class ServoCorrectionConfig:
     """The servo's correction of the stroke in force from each newer prediction."""
 
-    enabled: bool
-    max_move_m: float = param(ge=0.0, le=0.2)  # larger hit-point moves wait for the fsm's new stroke [m]
-    max_shift_s: float = param(ge=0.0, le=0.1)  # larger hit-time changes likewise [s]
-    min_lead_s: float = param(gt=0.0, le=0.5)  # no correction closer to the hit than this [s]
-    limit_share: float = param(gt=0.0, le=1.0)  # share of the joints' speed and acceleration limits it may use
-    damping: float = param(gt=0.0)  # damped least squares lambda
-    deadband_m: float = param(ge=0.0, le=0.01)  # a hit point within this of the one in force: no new correction [m]
-    deadband_s: float = param(ge=0.0, le=0.005)  # ... and a hit time within this of it [s]
+    enabled: bool = True  # the shortest path from a frame to the setpoint (no new stroke, no command lead)
+    max_move_m: float = param(0.05, ge=0.0, le=0.2)  # larger hit-point moves wait for the fsm's new stroke [m]
+    max_shift_s: float = param(0.02, ge=0.0, le=0.1)  # larger hit-time changes likewise [s]
+    min_lead_s: float = param(0.03, gt=0.0, le=0.5)  # no correction closer to the hit than this [s]
+    limit_share: float = param(0.95, gt=0.0, le=1.0)  # share of the joints' speed and acceleration limits it may use
+    damping: float = param(0.02, gt=0.0)  # damped least squares lambda
+    deadband_m: float = param(
+        0.001, ge=0.0, le=0.01
+    )  # a hit point within this of the one in force: no new correction [m]
+    deadband_s: float = param(0.0005, ge=0.0, le=0.005)  # ... and a hit time within this of it [s]
 
 
 class CorrectedStroke:

@@ -59,30 +59,31 @@ MAX_FRAMES_PER_CYCLE = 512  # a cycle reads at most this many frames; a flood wa
 DRIVE, COMMUNICATION, COMMAND, TIMING, INTERNAL = "drive", "communication", "command", "timing", "internal"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class CanConfig:
     """The CAN bus and the drives."""
 
     interface: str  # python-can interface: "socketcan" on the robot; "ttbot_uds" or "virtual" in simulation
     channel: str  # "can0", a virtual channel name, or the ttbot_uds folder ("{runtime_dir}/can")
-    bitrate: int = param(gt=0)
-    node_ids: tuple[int, ...] = param(length=7, ge=1, le=127)
-    master_node_id: int = param(ge=1, le=127)  # the id of the master's heartbeat (0x700 + id)
+    bitrate: int = param(gt=0)  # CAN bit rate [bit/s]
+    node_ids: tuple[int, ...] = param(length=7, ge=1, le=127)  # the drives' CANopen node ids, joint 1 first
+    master_node_id: int = param(127, ge=1, le=127)  # the id of the master's heartbeat (0x700 + id)
     eds: str  # relative to the config folder
     vendor_id: int = param(ge=0)  # 0x1018 sub1 each drive must report (0: any)
     product_code: int = param(ge=0)  # 0x1018 sub2 (0: any)
-    servo_rate_hz: float = param(gt=0.0, le=2000.0)  # SYNC rate
+    servo_rate_hz: float = param(250.0, gt=0.0, le=2000.0)  # SYNC rate
     encoder_counts_per_rev: tuple[float, ...] = param(length=7, gt=0.0)  # motor encoder increments per turn
     gear_ratio: tuple[float, ...] = param(length=7, gt=0.0)  # motor turns per joint turn
     velocity_unit: Literal["counts/s", "rpm"]  # of the drives' velocity actual value (0x606C)
-    heartbeat_ms: int = param(ge=1, le=10_000)  # drives' (and the master's) producer heartbeat time
-    heartbeat_timeout_s: float = param(gt=0.0)  # a drive unheard this long is lost
-    master_timeout_ms: int = param(ge=1, le=10_000)  # the drives quick-stop when the master is unheard this long
-    cycle_deadline_s: float = param(gt=0.0, le=1.0)  # a servo cycle later than this after the last stops the arm
-    boot_timeout_s: float = param(gt=0.0, le=600.0)  # bring-up waits this long for the drives to answer
-    bringup_timeout_s: float = param(gt=0.0)
+    heartbeat_ms: int = param(20, ge=1, le=10_000)  # drives' (and the master's) producer heartbeat time
+    heartbeat_timeout_s: float = param(0.25, gt=0.0)  # a drive unheard this long is lost
+    master_timeout_ms: int = param(100, ge=1, le=10_000)  # the drives quick-stop when the master is unheard this long
+    cycle_deadline_s: float = param(0.05, gt=0.0, le=1.0)  # a servo cycle later than this after the last stops the arm
+    boot_timeout_s: float = param(20.0, gt=0.0, le=600.0)  # bring-up waits this long for the drives to answer
+    # per drive, to OPERATION ENABLED (a few SYNCs normally; 0.5 s once ran out on a busy 2-core host)
+    bringup_timeout_s: float = param(2.0, gt=0.0)
     simulated: bool  # the drives are the simulated ones (in this process on "virtual", else `ttbot service drives`)
-    drive_lag_s: float = param(gt=0.0, le=1.0)  # simulated drives' position-loop lag
+    drive_lag_s: float = param(0.004, gt=0.0, le=1.0)  # simulated drives' position-loop lag
 
     @property
     def units(self) -> JointUnits:
@@ -166,7 +167,7 @@ class ServoLink:
         """From now on the servo cycle reads the bus itself (`receive`), as a cyclic master's task
         reads its inputs, computes and writes its outputs: the CAN stack's notifier thread woke
         for every datagram (the drives' answers to each SYNC, 250 a second), and a wake-up costs
-        more than the frames it brings (docs/realtime.md). The drives answer a SYNC within the
+        more than the frames it brings (docs/design/realtime.md). The drives answer a SYNC within the
         cycle, so the next cycle reads every answer to the last one, as the thread did before it.
         SDO transfers of a drive configured again (a thread of its own) get their answers through
         the cycle's reads too."""

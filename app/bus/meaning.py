@@ -45,10 +45,11 @@ class EdgeLimits:
     """The [limits] table: what a message's values may be (world frame, SI)."""
 
     room_min_m: tuple[float, float, float] = (-4.0, -5.0, -1.0)  # the room's box, a few metres around the table
-    room_max_m: tuple[float, float, float] = (4.0, 5.0, 4.0)
+    room_max_m: tuple[float, float, float] = (4.0, 5.0, 4.0)  # the room's box, upper corner, world frame [m]
     max_ball_speed_mps: float = param(40.0, gt=0.0, le=1000.0)  # also bounds the racket's velocity
+    # the launcher balls of ../shared/data/spindoe-trajectories reach 2,260 rad/s
     max_spin_radps: float = param(3000.0, gt=0.0, le=1e5)
-    unit_tolerance: float = param(1e-3, gt=0.0, le=0.5)  # | |n| - 1 | of a unit vector
+    unit_tolerance: float = param(0.001, gt=0.0, le=0.5)  # | |n| - 1 | of a unit vector
     max_age_s: float = param(5.0, gt=0.0, le=3600.0)  # a message's times at most this before the receiver's now
     max_lead_s: float = param(5.0, gt=0.0, le=3600.0)  # ... and at most this after it
     max_text_chars: int = param(1024, ge=16, le=1 << 20)  # every string, and every key of a table

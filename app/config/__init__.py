@@ -1,19 +1,9 @@
-"""Typed configuration: the schema (schema.py) and the layered TOML loader (loader.py).
+"""Configuration machinery: layered TOML (loader.py) validated into the dataclasses each domain owns.
 
-`Config` is imported on first use: a tool that reads only the bus table (`load_bus`) does not
-import the domain modules behind the whole schema.
+This package loads, merges, validates and reports; it imports no domain. The root that composes
+the domains' tables is `ttbot.settings.Config`.
 """
 
-from typing import Any
+from ttbot.config.loader import config_dir, load_layers, load_table, merge_layers, source_of
 
-from ttbot.config.loader import config_dir, load_bus, load_config
-
-__all__ = ["Config", "config_dir", "load_bus", "load_config"]
-
-
-def __getattr__(name: str) -> Any:
-    if name == "Config":
-        from ttbot.config.sections import Config
-
-        return Config
-    raise AttributeError(f"module 'ttbot.config' has no attribute {name!r}")
+__all__ = ["config_dir", "load_layers", "load_table", "merge_layers", "source_of"]

@@ -10,16 +10,23 @@ import os
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, TypeVar
 
-from ttbot.config.bus import BusConfig
+from ttbot.config.report import source_of
 from ttbot.errors import ConfigError, Described, SchemaError
 from ttbot.schema import build
 
-if TYPE_CHECKING:
-    from ttbot.config.sections import Config
-
+T = TypeVar("T")
 SET_SOURCE = "--set"
+_ABSENT = object()
+# keys that moved: a layer that still sets one gets one line naming the new key
+RENAMED = {
+    "sim.time_scale": "clock.scale",
+    "sim.clock_epoch_s": "clock.epoch_s",
+    "world": "sim.world",
+    "experiment": "sim.experiment",
+    "perception.render": "sim.render",
+}
 
 
 def config_dir() -> Path:
@@ -77,23 +84,23 @@ def merge_layers(layers: Sequence[tuple[str, dict[str, Any]]]) -> tuple[dict[str
                 dst[key] = value
                 for stale in [p for p in origin if p.startswith(path + ".")]:
                     del origin[stale]
+                if isinstance(value, dict):
+                    mark(value, path, source)
             if isinstance(value, dict):
                 origin.setdefault(path, source)
             else:
                 origin[path] = source
 
+    def mark(table: dict[str, Any], prefix: str, source: str) -> None:
+        for key, value in table.items():
+            path = f"{prefix}.{key}"
+            origin[path] = source
+            if isinstance(value, dict):
+                mark(value, path, source)
+
     for source, table in layers:
         merge(merged, table, "", source)
     return merged, origin
-
-
-def _source_of(path: str, origin: dict[str, str], default: str) -> str:
-    key = path.split("[", 1)[0]
-    while key:
-        if key in origin:
-            return origin[key]
-        key = key.rpartition(".")[0]
-    return default
 
 
 def load_layers(files: Sequence[str | Path] = (), sets: Sequence[str] = ()) -> list[tuple[str, dict[str, Any]]]:
@@ -104,39 +111,26 @@ def load_layers(files: Sequence[str | Path] = (), sets: Sequence[str] = ()) -> l
     return layers
 
 
-def load_config(files: Sequence[str | Path] = (), sets: Sequence[str] = ()) -> Config:
-    """default.toml, the overlay files in order, then the --set pairs, validated into Config,
-    with every file it names (the URDF, the EDS, calibration files) there to be read."""
-    from ttbot.config.sections import Config  # the whole schema imports the domain modules: only when asked
-
+def load_table(cls: type[T], files: Sequence[str | Path] = (), sets: Sequence[str] = (), key: str = "") -> T:
+    """The layers merged and validated into dataclass `cls` (the whole tree, or only its table `key`);
+    a key a layer sets under its old name, or any bad value, is one ConfigError naming the layer."""
     layers = load_layers(files, sets)
+    check_renamed(layers)
     merged, origin = merge_layers(layers)
+    data = merged.get(key, {}) if key else merged
     try:
-        cfg = build(Config, merged)
+        return build(cls, data)
     except SchemaError as err:
-        raise ConfigError(_source_of(err.path, origin, layers[0][0]), err.path, err.expected, err.found) from None
-    for key, path in referenced_files(cfg):
-        if not path.is_file():
-            found = Described(f"{path} (a folder)" if path.is_dir() else f"{path} (no such file)")
-            raise ConfigError(_source_of(key, origin, layers[0][0]), key, "an existing file", found)
-    return cfg
+        path = f"{key}.{err.path}" if key and err.path else (err.path or key)
+        raise ConfigError(source_of(path, origin, layers[0][0]), path, err.expected, err.found) from None
 
 
-def referenced_files(cfg: Config) -> list[tuple[str, Path]]:
-    """(key, path) of every file the config names, relative to the config folder."""
-    files = [("arm.urdf", cfg.arm.urdf), ("can.eds", cfg.can.eds)]
-    files += [
-        (f"cameras.{n}.calibration_file", c.calibration_file) for n, c in cfg.cameras.items() if c.calibration_file
-    ]
-    return [(key, config_dir() / name) for key, name in files]
-
-
-def load_bus(files: Sequence[str | Path] = (), sets: Sequence[str] = ()) -> BusConfig:
-    """Only the [bus] table of the same layers, validated (fast: for operator tools such as ttbot status)."""
-    layers = load_layers(files, sets)
-    merged, origin = merge_layers(layers)
-    try:
-        return build(BusConfig, merged.get("bus", {}))
-    except SchemaError as err:
-        path = f"bus.{err.path}" if err.path else "bus"
-        raise ConfigError(_source_of(path, origin, layers[0][0]), path, err.expected, err.found) from None
+def check_renamed(layers: Sequence[tuple[str, dict[str, Any]]]) -> None:
+    """One ConfigError for the first key a layer sets under a name it no longer has (RENAMED)."""
+    for source, table in layers:
+        for old, new in RENAMED.items():
+            node: Any = table
+            for part in old.split("."):
+                node = node.get(part, _ABSENT) if isinstance(node, dict) else _ABSENT
+            if node is not _ABSENT:
+                raise ConfigError(source, old, f"the key {new} (its new name)", node)

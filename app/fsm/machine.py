@@ -60,22 +60,24 @@ logging.getLogger("transitions").setLevel(logging.WARNING)  # our own log line s
 class FsmConfig:
     """Timing of the state machine [s]."""
 
-    plan_lead_s: float = param(gt=0.0, le=2.0)  # ask for the return this long before the hit
-    replan_lead_s: float = param(ge=0.0, le=1.0)  # one refined plan this long before the hit (0: none)
-    min_stroke_s: float = param(gt=0.05, le=1.0)  # a stroke from rest needs at least this long
-    freeze_s: float = param(ge=0.0, le=0.5)  # no change of the stroke closer to the hit than this
-    correction_min_m: float = param(ge=0.0, le=0.1)  # smaller hit-point changes are not sent [m]
-    correction_min_s: float = param(ge=0.0, le=0.1)  # ... nor smaller hit-time changes [s]
-    lost_timeout_s: float = param(gt=0.0, le=5.0)  # no prediction this long while tracking: lost
-    plan_timeout_s: float = param(gt=0.0, le=5.0)  # no reply this long: let the ball go
-    command_lead_s: float = param(ge=0.0, le=0.1)  # a new trajectory starts this far ahead of now
-    servo_period_s: float = param(gt=0.0, le=0.1)  # knot spacing of arm commands
-    tick_period_s: float = param(gt=0.0, le=0.1)  # timeouts (ball lost, plan, hit over, lease) looked at this often
-    lease_period_s: float = param(gt=0.0, le=0.5)  # the arm's lease is renewed this often
-    arm_timeout_s: float = param(gt=0.0, le=5.0)  # no arm.state this long: the arm is lost (fault)
-    retry_s: float = param(gt=0.0, le=0.5)  # a stroke not feasible from a prediction: ask again this much later
-    stroke_limit_share: float = param(gt=0.0, le=1.0)  # a stroke keeps within this share of the speed/accel limits
-    change_limit_share: float = param(gt=0.0, le=1.0)  # a change of a stroke in progress: this share of the limits
+    plan_lead_s: float = param(0.45, gt=0.0, le=2.0)  # ask for the return this long before the hit
+    replan_lead_s: float = param(0.15, ge=0.0, le=1.0)  # one refined plan this long before the hit (0: none)
+    min_stroke_s: float = param(0.25, gt=0.05, le=1.0)  # a stroke from rest needs at least this long
+    freeze_s: float = param(0.1, ge=0.0, le=0.5)  # no change of the stroke closer to the hit than this
+    correction_min_m: float = param(0.01, ge=0.0, le=0.1)  # smaller hit-point changes are not sent [m]
+    correction_min_s: float = param(0.004, ge=0.0, le=0.1)  # ... nor smaller hit-time changes [s]
+    lost_timeout_s: float = param(0.1, gt=0.0, le=5.0)  # no prediction this long while tracking: lost
+    plan_timeout_s: float = param(0.2, gt=0.0, le=5.0)  # no reply this long: let the ball go
+    command_lead_s: float = param(0.02, ge=0.0, le=0.1)  # a new trajectory starts this far ahead of now
+    servo_period_s: float = param(0.004, gt=0.0, le=0.1)  # knot spacing of arm commands
+    tick_period_s: float = param(
+        0.02, gt=0.0, le=0.1
+    )  # timeouts (ball lost, plan, hit over, lease) looked at this often
+    lease_period_s: float = param(0.02, gt=0.0, le=0.5)  # the arm's lease is renewed this often
+    arm_timeout_s: float = param(0.1, gt=0.0, le=5.0)  # no arm.state this long: the arm is lost (fault)
+    retry_s: float = param(0.03, gt=0.0, le=0.5)  # a stroke not feasible from a prediction: ask again this much later
+    stroke_limit_share: float = param(0.9, gt=0.0, le=1.0)  # a stroke keeps within this share of the speed/accel limits
+    change_limit_share: float = param(0.8, gt=0.0, le=1.0)  # a change of a stroke in progress: this share of the limits
 
 
 @dataclass

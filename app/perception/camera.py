@@ -26,14 +26,14 @@ UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-10
 class CameraConfig:
     """One camera of a stereo pair."""
 
-    width: int = param(gt=0, le=8192)
-    height: int = param(gt=0, le=8192)
-    fps: float = param(gt=0.0, le=2000.0)
+    width: int = param(gt=0, le=8192)  # image width [px]
+    height: int = param(gt=0, le=8192)  # image height [px]
+    fps: float = param(gt=0.0, le=2000.0)  # trigger rate [Hz]
     exposure_s: float = param(gt=0.0, le=0.1)  # shutter time (motion blur in the renderer)
-    fx: float = param(gt=0.0)
-    fy: float = param(gt=0.0)
-    cx: float = param()
-    cy: float = param()
+    fx: float = param(gt=0.0)  # focal length along x [px]
+    fy: float = param(gt=0.0)  # focal length along y [px]
+    cx: float = param()  # principal point x [px]
+    cy: float = param()  # principal point y [px]
     distortion: tuple[float, ...] = param(length=5)  # k1, k2, p1, p2, k3
     position_m: tuple[float, float, float] = param()  # optical centre, world frame
     look_at_m: tuple[float, float, float] = param()  # a point on the optical axis, world frame

@@ -25,14 +25,15 @@ ORANGE_WEIGHT = np.array([[-1.0, 0.0, 1.0, -60.0]])
 class DetectorConfig:
     """Thresholds and gates of the ball detector."""
 
-    hsv_low: tuple[int, int, int] = param(ge=0, le=255)
-    hsv_high: tuple[int, int, int] = param(ge=0, le=255)
-    min_area_px: float = param(ge=0.0)
-    max_area_px: float = param(gt=0.0)
-    min_circularity: float = param(ge=0.0, le=1.0)  # 4 pi A / P^2: 1 for a disc
-    roi_half_px: int = param(ge=8, le=4096)  # half size of the search window around the prediction
-    opening_px: int = param(ge=1, le=15)  # structuring element of the opening
-    coarse_factor: int = param(ge=1, le=8)  # a lost ball is searched at 1/factor resolution first (1: full)
+    hsv_low: tuple[int, int, int] = param((5, 120, 120), ge=0, le=255)  # the ball's orange in OpenCV HSV (H 0-180)
+    # upper bound of the ball's colour in OpenCV HSV
+    hsv_high: tuple[int, int, int] = param((25, 255, 255), ge=0, le=255)
+    min_area_px: float = param(4.0, ge=0.0)  # smallest blob taken for the ball [px^2]
+    max_area_px: float = param(2000.0, gt=0.0)  # largest blob taken for the ball [px^2]
+    min_circularity: float = param(0.3, ge=0.0, le=1.0)  # 4 pi A / P^2: 1 for a disc
+    roi_half_px: int = param(40, ge=8, le=4096)  # half size of the search window around the prediction
+    opening_px: int = param(3, ge=1, le=15)  # structuring element of the opening
+    coarse_factor: int = param(2, ge=1, le=8)  # a lost ball is searched at 1/factor resolution first (1: full)
 
 
 @dataclass(frozen=True)

@@ -27,11 +27,11 @@ NOISE_TABLE_PX = 256  # side of the live path's table of noise draws [px]
 class RenderConfig:
     """How synthetic frames look."""
 
-    blur_samples: int = param(ge=1, le=64)  # sub-exposure positions averaged for motion blur
-    noise_sigma: float = param(ge=0.0, le=50.0)  # sensor noise [grey levels]
-    clutter_shapes: int = param(ge=0, le=1000)  # rectangles and circles in the background
-    distractors: int = param(ge=0, le=10)  # orange-ish blobs that are not the ball
-    seed: int = param(ge=0)
+    blur_samples: int = param(8, ge=1, le=64)  # sub-exposure positions averaged for motion blur
+    noise_sigma: float = param(3.0, ge=0.0, le=50.0)  # sensor noise [grey levels]
+    clutter_shapes: int = param(60, ge=0, le=1000)  # rectangles and circles in the background
+    distractors: int = param(0, ge=0, le=10)  # orange-ish blobs that are not the ball
+    seed: int = param(5, ge=0)  # the renderer's noise and clutter seed
 
 
 class Renderer:

@@ -6,7 +6,7 @@ Model (paper-notes "Physical facts"; Nakashima et al. 2010, eq. 1, with a satura
     dw/dt = -k_w w                      (spin decay, exponential)
 The lift is 0.5 rho A C_L(S) |v|^2 along w x v with C_L(S) = C_L,max S / (S + S_half): linear
 Magnus (slope k_m) at low spin parameter S, bounded at high S, as sports-ball aerodynamics
-measures it. k_m and S_half are fitted on recorded flights with measured spins (docs/tracking.md).
+measures it. k_m and S_half are fitted on recorded flights with measured spins (docs/design/tracking.md).
 
 `rk4_step` is written on the nine state components with plain arithmetic only, so the same
 function steps one ball held in Python floats (fast for one ball: no numpy call overhead)

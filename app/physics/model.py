@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -19,15 +19,17 @@ class BallParams:
     dw/dt = -spin_decay * w
     """
 
-    radius_m: float = param(ge=0.01, le=0.05)  # ITTF: 40 mm ball
-    mass_kg: float = param(gt=0.0, le=0.01)  # ITTF: 2.7 g
-    gravity_mps2: float = param(ge=9.0, le=10.0)  # magnitude of g, pointing -z
-    k_d: float = param(ge=0.0, le=1.0)  # drag [1/m]; 0.5 C_D rho A / m, about 0.13
-    k_m: float = param(ge=0.0, le=0.05)  # Magnus at low spin [1/rad]; a_M = k_m (w x v) while S << lift_saturation_s
+    radius_m: float = param(0.02, ge=0.01, le=0.05)  # ITTF: 40 mm ball
+    mass_kg: float = param(0.0027, gt=0.0, le=0.01)  # ITTF: 2.7 g
+    gravity_mps2: float = param(9.81, ge=9.0, le=10.0)  # magnitude of g, pointing -z
+    k_d: float = param(0.162, ge=0.0, le=1.0)  # drag [1/m]; 0.5 C_D rho A / m, about 0.13
+    k_m: float = param(
+        0.0065, ge=0.0, le=0.05
+    )  # Magnus at low spin [1/rad]; a_M = k_m (w x v) while S << lift_saturation_s
     lift_saturation_s: float = param(
-        gt=0.0, le=1e6
+        0.237, gt=0.0, le=1e6
     )  # spin parameter S at which the lift is half the linear Magnus term
-    spin_decay_per_s: float = param(ge=0.0, le=10.0)  # exponential spin decay rate [1/s]
+    spin_decay_per_s: float = param(0.05, ge=0.0, le=10.0)  # exponential spin decay rate [1/s]
 
 
 @dataclass(frozen=True)
@@ -36,13 +38,13 @@ class TableParams:
     calibration (`ttbot calibrate table`) says where the surface really is in its frame:
     z = surface_z_m + slope_x x + slope_y y."""
 
-    length_m: float = param(gt=0.0, le=5.0)  # along y, 2.74 m
-    width_m: float = param(gt=0.0, le=3.0)  # along x, 1.525 m
-    height_m: float = param(gt=0.0, le=2.0)  # surface above the floor, 0.76 m
-    net_height_m: float = param(gt=0.0, le=0.5)  # top of the net above the surface, 0.1525 m
-    net_overhang_m: float = param(ge=0.0, le=0.5)  # net beyond each side line, 0.1525 m
-    restitution: float = param(gt=0.0, le=1.0)  # normal restitution of the table, 0.88-0.93
-    friction: float = param(ge=0.0, le=2.0)  # Coulomb friction ball-table
+    length_m: float = param(2.74, gt=0.0, le=5.0)  # along y, 2.74 m
+    width_m: float = param(1.525, gt=0.0, le=3.0)  # along x, 1.525 m
+    height_m: float = param(0.76, gt=0.0, le=2.0)  # surface above the floor, 0.76 m
+    net_height_m: float = param(0.1525, gt=0.0, le=0.5)  # top of the net above the surface, 0.1525 m
+    net_overhang_m: float = param(0.1525, ge=0.0, le=0.5)  # net beyond each side line, 0.1525 m
+    restitution: float = param(0.9, gt=0.0, le=1.0)  # normal restitution of the table, 0.88-0.93
+    friction: float = param(0.239, ge=0.0, le=2.0)  # Coulomb friction ball-table
     surface_z_m: float = param(0.0, ge=-0.2, le=0.2)  # height of the surface at x = y = 0 [m]
     surface_slope: tuple[float, float] = param((0.0, 0.0), ge=-0.1, le=0.1, length=2)  # dz/dx, dz/dy of the surface
     has_net: bool = True  # false: a set-up without a net (a launcher's lab)
@@ -53,8 +55,10 @@ class RacketParams:
     """Racket rubber: normal restitution as a function of the normal impact speed, friction."""
 
     # (normal impact speed [m/s], restitution) points, linearly interpolated, held at the ends
-    restitution_table: tuple[tuple[float, float], ...] = param(min_length=1, ge=0.0)
-    friction: float = param(ge=0.0, le=2.0)  # Coulomb friction ball-rubber
+    restitution_table: tuple[tuple[float, float], ...] = param(
+        ((4.0, 0.84), (7.5, 0.78), (10.0, 0.67)), min_length=1, ge=0.0
+    )
+    friction: float = param(0.25, ge=0.0, le=2.0)  # Coulomb friction ball-rubber
 
     def __post_init__(self) -> None:
         speeds = [s for s, _ in self.restitution_table]
@@ -73,18 +77,18 @@ class RacketParams:
 class IntegrationParams:
     """Fixed-step RK4 integration of the flight with exact event times."""
 
-    dt_s: float = param(gt=0.0, le=0.05)  # RK4 step [s]
-    max_flight_s: float = param(gt=0.0, le=10.0)  # give up a flight after this long [s]
+    dt_s: float = param(0.05, gt=0.0, le=0.05)  # RK4 step [s]
+    max_flight_s: float = param(2.0, gt=0.0, le=10.0)  # give up a flight after this long [s]
 
 
 @dataclass(frozen=True)
 class PhysicsParams:
     """All of the physics model, one config section."""
 
-    ball: BallParams
-    table: TableParams
-    racket: RacketParams
-    integration: IntegrationParams
+    ball: BallParams = field(default_factory=BallParams)
+    table: TableParams = field(default_factory=TableParams)
+    racket: RacketParams = field(default_factory=RacketParams)
+    integration: IntegrationParams = field(default_factory=IntegrationParams)
 
 
 @dataclass(frozen=True)

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ttbot.config.sections import PathsConfig
 from ttbot.errors import ConfigError
+from ttbot.paths import PathsConfig
 from ttbot.physics.model import BallState
 
 SHARED_DATA_ENV = "TTBOT_SHARED_DATA"

@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ttbot.config.sections import Config
 from ttbot.physics.model import BallState, PhysicsParams
 from ttbot.sim.ball_states import BallStates
+from ttbot.sim.config import SimulatedRobot
 from ttbot.sim.world import World
 from ttbot.strategy.learning import Learner
 from ttbot.strategy.memory import Memory
@@ -60,10 +60,10 @@ class ExperimentResult:
 class Session:
     """The world, a planner on some physics, its memory, and a stream of incoming balls."""
 
-    def __init__(self, cfg: Config, balls: BallStates, planning: PhysicsParams, seed: int) -> None:
+    def __init__(self, cfg: SimulatedRobot, balls: BallStates, planning: PhysicsParams, seed: int) -> None:
         self.cfg = cfg
         self.balls = balls
-        self.world = World(cfg.physics, cfg.world)
+        self.world = World(cfg.physics, cfg.sim.world)
         self.planning = planning
         self.learner = Learner(Memory(":memory:"), cfg.strategy.learning)
         self.planner = Planner(cfg.strategy, planning, cfg.frames.landing, self.learner)
@@ -78,7 +78,7 @@ class Session:
 
     def _perceive(self, start: BallState, true: BallState) -> BallState | None:
         """P_rein as the planner takes it on the robot (the spin estimate only with use_spin_estimate)."""
-        if self.cfg.world.perception == "noise":
+        if self.cfg.sim.world.perception == "noise":
             seen = self.world.perceive(true, self.rng)
         else:
             tracker = BallTracker(self.planning, self.cfg.tracker)  # the robot's tracker runs its own model
@@ -94,7 +94,7 @@ class Session:
             cond.attempts += 1
             cond.refusals["not_tracked"] = cond.refusals.get("not_tracked", 0) + 1
             return
-        plan = self.planner.plan(seen, self.cfg.mode, cid=self.cfg.experiment.cid, law=law)
+        plan = self.planner.plan(seen, self.cfg.mode, cid=self.cfg.sim.experiment.cid, law=law)
         cond.attempts += 1
         if isinstance(plan, Refusal):
             cond.refusals[plan.reason] = cond.refusals.get(plan.reason, 0) + 1
@@ -112,9 +112,9 @@ class Session:
             self.learner.add(record)
 
 
-def run_experiment(cfg: Config, balls: BallStates) -> ExperimentResult:
-    """The protocol of cfg.experiment: offline phase, each condition, and the noise floor."""
-    exp = cfg.experiment
+def run_experiment(cfg: SimulatedRobot, balls: BallStates) -> ExperimentResult:
+    """The protocol of cfg.sim.experiment: offline phase, each condition, and the noise floor."""
+    exp = cfg.sim.experiment
     target_yz = Planner(cfg.strategy, cfg.physics, cfg.frames.landing).target(cfg.mode, exp.cid, None)[1]
     session = Session(cfg, balls, cfg.physics, exp.seed)
     offline = Condition(target_yz)

@@ -5,15 +5,15 @@ from __future__ import annotations
 import numpy as np
 
 from ttbot.arm.kinematics import ArmModel
-from ttbot.config.sections import Config
 from ttbot.physics.model import BallState
 from ttbot.sim.ball_states import load_ball_states, shared_data_dir
+from ttbot.sim.config import SimulatedRobot
 from ttbot.sim.stub import reachable_serves
 from ttbot.sim.world import true_physics
 from ttbot.strategy.planner import Planner, Refusal, as_planned
 
 
-def opponent_balls(cfg: Config, arm: ArmModel, rng: np.random.Generator) -> list[BallState]:
+def opponent_balls(cfg: SimulatedRobot, arm: ArmModel, rng: np.random.Generator) -> list[BallState]:
     """The ball states the opponent plays: the data set's, or a drill partner's reachable ones."""
     balls = load_ball_states(shared_data_dir(cfg.paths) / cfg.sim.ball_states)
     if cfg.sim.incoming_only:
@@ -29,7 +29,7 @@ def opponent_balls(cfg: Config, arm: ArmModel, rng: np.random.Generator) -> list
 
     return reachable_serves(
         states,
-        true_physics(cfg.physics, cfg.world),
+        true_physics(cfg.physics, cfg.sim.world),
         cfg.hitting.plane_y_m,
         cfg.hitting.bounces_allowed,
         plan_return,

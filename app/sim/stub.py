@@ -48,28 +48,28 @@ DEAD_BALL_S = 0.3  # a ball out of play is still seen this long before the rally
 class OpponentConfig:
     """The simulated opponent."""
 
-    return_probability_easy: float = param(ge=0.0, le=1.0)  # of a return at Cid = 1/e (the comfortable point)
-    return_probability_hard: float = param(ge=0.0, le=1.0)  # of a return at Cid = 1 (the region's edge)
-    delay_s: float = param(ge=0.0, le=2.0)  # from the return's bounce on its half to its hit [s]
-    reachable_only: bool  # play only balls the robot's arm can reach (a drill partner)
-    reachable_pool: int = param(ge=1, le=10_000)  # such balls found at start-up
-    reach_margin_m: float = param(ge=0.0, le=0.2)  # ... reachable with the hit point this far off in x and z
-    reach_speed_margin: float = param(ge=1.0, le=2.0)  # ... and with the racket this much faster
-    reach_bounce_lead_s: float = param(ge=0.0, le=1.0)  # ... bouncing this long before the hitting plane at least
+    return_probability_easy: float = param(1.0, ge=0.0, le=1.0)  # of a return at Cid = 1/e (the comfortable point)
+    return_probability_hard: float = param(0.3, ge=0.0, le=1.0)  # of a return at Cid = 1 (the region's edge)
+    delay_s: float = param(0.25, ge=0.0, le=2.0)  # from the return's bounce on its half to its hit [s]
+    reachable_only: bool = True  # play only balls the robot's arm can reach (a drill partner)
+    reachable_pool: int = param(40, ge=1, le=10_000)  # such balls found at start-up
+    reach_margin_m: float = param(0.03, ge=0.0, le=0.2)  # ... reachable with the hit point this far off in x and z
+    reach_speed_margin: float = param(1.2, ge=1.0, le=2.0)  # ... and with the racket this much faster
+    reach_bounce_lead_s: float = param(0.15, ge=0.0, le=1.0)  # ... bouncing this long before the hitting plane at least
 
 
 @dataclass(frozen=True)
 class RallyConfig:
     """Rallies of the physics stub."""
 
-    frame_rate_hz: float = param(gt=0.0, le=2000.0)  # camera trigger rate: one sim.truth per frame
-    rallies: int = param(ge=0)  # rallies to play (0: forever)
-    max_rally: int = param(ge=1)  # a rally ends after this many returns of the robot
-    serve_pause_s: float = param(ge=0.0, le=60.0)  # between rallies [s]
-    racket_radius_m: float = param(gt=0.0, le=0.2)  # the blade's radius
-    contact_depth_m: float = param(ge=0.0, le=0.1)  # a ball found this far into the face is touching it
-    miss_y_m: float = param(le=-1.37)  # an incoming ball past this y is missed [m]
-    racket_wait_s: float = param(ge=0.0, le=0.2)  # contacts wait this long for the arm's late states [s]
+    frame_rate_hz: float = param(200.0, gt=0.0, le=2000.0)  # camera trigger rate: one sim.truth per frame
+    rallies: int = param(0, ge=0)  # rallies to play (0: forever)
+    max_rally: int = param(5, ge=1)  # a rally ends after this many returns of the robot
+    serve_pause_s: float = param(1.0, ge=0.0, le=60.0)  # between rallies [s]
+    racket_radius_m: float = param(0.075, gt=0.0, le=0.2)  # the blade's radius
+    contact_depth_m: float = param(0.04, ge=0.0, le=0.1)  # a ball found this far into the face is touching it
+    miss_y_m: float = param(-1.9, le=-1.37)  # an incoming ball past this y is missed [m]
+    racket_wait_s: float = param(0.05, ge=0.0, le=0.2)  # contacts wait this long for the arm's late states [s]
 
 
 def return_probability(cid: float, cfg: OpponentConfig) -> float:

@@ -31,34 +31,39 @@ from ttbot.tracking.hitting import predict_hit
 class WorldConfig:
     """How the true world differs from the planner's nominal model."""
 
-    k_d_scale: float = param(gt=0.0, le=3.0)  # true drag = nominal * scale
-    k_m_scale: float = param(ge=0.0, le=3.0)  # true Magnus = nominal * scale
-    table_restitution_scale: float = param(gt=0.0, le=1.2)
-    racket_friction_scale: float = param(ge=0.0, le=3.0)
+    k_d_scale: float = param(1.0, gt=0.0, le=3.0)  # true drag = nominal * scale
+    k_m_scale: float = param(1.0, ge=0.0, le=3.0)  # true Magnus = nominal * scale
+    table_restitution_scale: float = param(1.0, gt=0.0, le=1.2)  # true table restitution = nominal * scale
+    racket_friction_scale: float = param(1.0, ge=0.0, le=3.0)  # true racket friction = nominal * scale
     # the true rubber: [normal impact speed m/s, restitution] points (measured on real rackets)
-    racket_restitution_table: tuple[tuple[float, float], ...] = param(min_length=1, ge=0.0)
-    racket_bias_deg: tuple[float, float] = param(ge=-20.0, le=20.0)  # attitude bias about x, about z
-    perception: Literal["tracker", "noise"]  # P_rein from the real tracker on noisy observations, or noise on it
-    observation_sigma_m: float = param(ge=0.0, le=0.1)  # triangulation noise per axis (tracker) [m]
-    observation_rate_hz: float = param(gt=0.0, le=2000.0)  # camera rate (tracker)
-    plan_lead_s: float = param(gt=0.0, le=1.0)  # the plan is made this long before the hit (tracker) [s]
-    perception_sigma_p_m: float = param(ge=0.0, le=0.1)  # noise on the perceived P_rein position
-    perception_sigma_v_mps: float = param(ge=0.0, le=1.0)  # noise on the perceived velocity
-    perception_sigma_w_radps: float = param(ge=0.0, le=200.0)  # noise on the spin estimate
-    motion_sigma_speed: float = param(ge=0.0, le=0.5)  # relative noise on the racket speed
-    motion_sigma_attitude_deg: float = param(ge=0.0, le=10.0)  # noise on the racket attitude
-    landing_sigma_m: float = param(ge=0.0, le=0.1)  # noise on the observed landing point
+    racket_restitution_table: tuple[tuple[float, float], ...] = param(
+        ((4.0, 0.84), (7.5, 0.78), (10.0, 0.67)), min_length=1, ge=0.0
+    )
+    racket_bias_deg: tuple[float, float] = param((0.0, 0.0), ge=-20.0, le=20.0)  # attitude bias about x, about z
+    perception: Literal["tracker", "noise"] = (
+        "tracker"  # P_rein from the real tracker on noisy observations, or noise on it
+    )
+    observation_sigma_m: float = param(0.003, ge=0.0, le=0.1)  # triangulation noise per axis (tracker) [m]
+    observation_rate_hz: float = param(200.0, gt=0.0, le=2000.0)  # camera rate (tracker)
+    plan_lead_s: float = param(0.15, gt=0.0, le=1.0)  # the plan is made this long before the hit (tracker) [s]
+    perception_sigma_p_m: float = param(0.003, ge=0.0, le=0.1)  # noise on the perceived P_rein position
+    perception_sigma_v_mps: float = param(0.05, ge=0.0, le=1.0)  # noise on the perceived velocity
+    perception_sigma_w_radps: float = param(20.0, ge=0.0, le=200.0)  # noise on the spin estimate
+    motion_sigma_speed: float = param(0.02, ge=0.0, le=0.5)  # relative noise on the racket speed
+    motion_sigma_attitude_deg: float = param(0.3, ge=0.0, le=10.0)  # noise on the racket attitude
+    landing_sigma_m: float = param(0.005, ge=0.0, le=0.1)  # noise on the observed landing point
 
 
 @dataclass(frozen=True)
 class ExperimentConfig:
     """The paper's protocol (section 5) in simulation."""
 
-    seed: int = param(ge=0)
-    offline_returns: int = param(ge=0, le=100_000)  # no compensation, filling the memory
-    returns_per_condition: int = param(ge=1, le=100_000)
-    conditions: tuple[Law, ...] = param(min_length=1)
-    cid: float = param(ge=0.3678794, le=1.0)  # the target's index (paper: 0.6065, Y = 1.6 m)
+    seed: int = param(3, ge=0)  # the experiment's random seed
+    offline_returns: int = param(150, ge=0, le=100_000)  # no compensation, filling the memory
+    returns_per_condition: int = param(300, ge=1, le=100_000)  # returns played per condition
+    # the control laws compared ("none", "y", "xy", "full")
+    conditions: tuple[Law, ...] = param(("none", "y", "xy", "full"), min_length=1)
+    cid: float = param(0.6065, ge=0.3678794, le=1.0)  # the target's index (paper: 0.6065, Y = 1.6 m)
 
 
 def true_physics(nominal: PhysicsParams, cfg: WorldConfig) -> PhysicsParams:

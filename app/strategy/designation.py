@@ -26,10 +26,12 @@ Selection = Literal["paper", "random_contour", "far_from_opponent"]
 class CompetitiveConfig:
     """Which index a competitive return aims at: fixed, a repeating sequence, or a uniform draw."""
 
-    index_policy: Literal["fixed", "sequence", "range"]
-    cid: float = param(ge=CID_MIN, le=1.0)
-    sequence: tuple[float, ...] = param(min_length=1, ge=CID_MIN, le=1.0)
-    cid_range: tuple[float, float] = param(ge=CID_MIN, le=1.0)
+    index_policy: Literal["fixed", "sequence", "range"] = "fixed"  # "fixed" | "sequence" | "range"
+    cid: float = param(0.6065, ge=CID_MIN, le=1.0)  # paper section 5: Y = 1.6 m
+    # indices played in turn (index_policy "sequence")
+    sequence: tuple[float, ...] = param((0.5134, 0.558, 0.6065, 0.6592), min_length=1, ge=CID_MIN, le=1.0)
+    # indices drawn uniformly from (index_policy "range")
+    cid_range: tuple[float, float] = param((0.5, 0.9), ge=CID_MIN, le=1.0)
 
     def __post_init__(self) -> None:
         if self.cid_range[0] > self.cid_range[1]:
@@ -40,9 +42,9 @@ class CompetitiveConfig:
 class DesignationConfig:
     """How a point of the wanted index is chosen."""
 
-    selection: Selection
-    waiting_racket_xy_m: tuple[float, float]  # the racket's waiting position, world (x, y) [m]
-    tie_tolerance_m: float = param(ge=0.0, le=0.1)  # distances closer than this are a tie [m]
+    selection: Selection = "paper"  # "paper" | "random_contour" | "far_from_opponent"
+    waiting_racket_xy_m: tuple[float, float] = (0.3, -1.45)  # the racket's waiting position, world (x, y) [m]
+    tie_tolerance_m: float = param(1e-06, ge=0.0, le=0.1)  # distances closer than this are a tie [m]
 
 
 @dataclass

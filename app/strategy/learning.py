@@ -54,29 +54,35 @@ RAYLEIGH_MEDIAN = 1.1774  # median of |e| for a 2-D normal e with unit sigma per
 class LearningConfig:
     """The memory, the estimator and the control law."""
 
-    law: Law
-    k_vy: float = param(ge=0.0, le=5.0)  # gain of the y law and the V_outy share of xy
-    k_vz: float = param(ge=0.0, le=5.0)  # the vertical share of the xy law
-    k_full: float = param(ge=0.0, le=2.0)  # gain of the full law
-    min_confidence: float = param(ge=0.0, le=1.0)  # below this, no compensation
-    use_spin: bool  # add the tracker's spin estimate to q
-    use_correction: bool  # add the correction dV_out to q: the residual depends on the stroke
-    memory_file: str  # SQLite file, relative to paths.data_dir
-    estimator_order: int = param(ge=0, le=1)  # 0: DWA (paper); 1: locally weighted linear
-    bandwidth: Literal["knn", "fixed"]
-    k_neighbours: int = param(ge=1, le=10_000)
-    bandwidth_factor: float = param(gt=1.0, le=10.0)
-    fixed_radius: float = param(gt=0.0)  # in standardised units
-    fallback: Literal["zero", "global_mean"]
-    confidence_half: float = param(gt=0.0)
-    ridge: float = param(ge=0.0)
-    half_life_returns: float = param(ge=0.0)  # older records weigh less (0: never forget)
-    max_residual_m: float = param(gt=0.0, le=2.0)  # a record whose landing residual is larger is not learned from
-    outlier_gate_m: float = param(ge=0.0, le=1.0)  # a residual this far from a confident estimate is a slip (0: off)
-    outlier_sigmas: float = param(gt=0.0, le=20.0)  # ... and this many sigmas of the recent innovations
-    outlier_run: int = param(ge=1, le=100)  # this many slips in a row are learned: the world changed
-    feature_weights: tuple[float, ...] = param(length=13, ge=0.0)  # one per ALL_FEATURES
-    feature_floor: tuple[float, ...] = param(length=13, gt=0.0)  # smallest scale of each feature
+    law: Law = "full"  # "none" | "y" | "xy" | "full"
+    k_vy: float = param(1.0, ge=0.0, le=5.0)  # gain of the y law and the V_outy share of xy
+    k_vz: float = param(0.5, ge=0.0, le=5.0)  # the vertical share of the xy law
+    k_full: float = param(1.0, ge=0.0, le=2.0)  # gain of the full law
+    min_confidence: float = param(0.2, ge=0.0, le=1.0)  # below this, no compensation
+    use_spin: bool = False  # add the tracker's spin estimate to q
+    use_correction: bool = True  # add the correction dV_out to q: the residual depends on the stroke
+    memory_file: str = "learning/memory.sqlite"  # SQLite file, relative to paths.data_dir
+    estimator_order: int = param(1, ge=0, le=1)  # 0: DWA (paper); 1: locally weighted linear
+    bandwidth: Literal["knn", "fixed"] = "knn"  # "knn": factor * k-th neighbour distance; "fixed": fixed_radius
+    k_neighbours: int = param(60, ge=1, le=10_000)  # k of the "knn" bandwidth
+    bandwidth_factor: float = param(1.5, gt=1.0, le=10.0)  # the "knn" bandwidth is this times the k-th distance
+    fixed_radius: float = param(1.5, gt=0.0)  # in standardised units
+    fallback: Literal["zero", "global_mean"] = "zero"  # no neighbour in the kernel: "zero" | "global_mean"
+    confidence_half: float = param(5.0, gt=0.0)  # effective neighbours at confidence 1/2
+    ridge: float = param(0.05, ge=0.0)  # regularisation of the local slopes
+    half_life_returns: float = param(150.0, ge=0.0)  # older records weigh less (0: never forget)
+    max_residual_m: float = param(1.0, gt=0.0, le=2.0)  # a record whose landing residual is larger is not learned from
+    outlier_gate_m: float = param(
+        0.12, ge=0.0, le=1.0
+    )  # a residual this far from a confident estimate is a slip (0: off)
+    outlier_sigmas: float = param(5.0, gt=0.0, le=20.0)  # ... and this many sigmas of the recent innovations
+    outlier_run: int = param(3, ge=1, le=100)  # this many slips in a row are learned: the world changed
+    feature_weights: tuple[float, ...] = param(
+        (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.5, 0.5, 0.5, 1.0, 1.0, 1.0), length=13, ge=0.0
+    )  # one per ALL_FEATURES
+    feature_floor: tuple[float, ...] = param(
+        (0.02, 0.02, 0.1, 0.1, 0.1, 0.05, 0.05, 10.0, 10.0, 10.0, 0.05, 0.05, 0.05), length=13, gt=0.0
+    )  # smallest scale of each feature
 
     def settings(self) -> DwaSettings:
         return DwaSettings(

@@ -10,7 +10,7 @@ R_h: the two are iterated to a fixed point. Anything infeasible is a Refusal wit
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -35,7 +35,7 @@ from ttbot.strategy.memory import ReturnRecord
 from ttbot.strategy.region import CID_MIN, LandingRegion, RegionConfig
 
 if TYPE_CHECKING:
-    from ttbot.config.sections import ModeConfig
+    from ttbot.strategy.mode import ModeConfig
 
 # V_out depends on the outgoing spin (through R_h), which depends on V_out: a fixed point;
 # the correction is computed on the settled solution, then the spin settled again around it (a second
@@ -56,12 +56,12 @@ REFINED_HIT_SHIFT_S = 0.1
 class StrategyConfig:
     """The strategy engine."""
 
-    seed: int = param(ge=0)  # of the tie-breaking and index draws
-    region: RegionConfig
-    designation: DesignationConfig
-    competitive: CompetitiveConfig
-    learning: LearningConfig
-    use_spin_estimate: bool  # plan with the tracker's spin estimate of P_rein (else zero spin)
+    seed: int = param(11, ge=0)  # of the tie-breaking and index draws
+    region: RegionConfig = field(default_factory=RegionConfig)
+    designation: DesignationConfig = field(default_factory=DesignationConfig)
+    competitive: CompetitiveConfig = field(default_factory=CompetitiveConfig)
+    learning: LearningConfig = field(default_factory=LearningConfig)
+    use_spin_estimate: bool = True  # plan with the tracker's spin estimate of P_rein (else zero spin)
 
 
 @dataclass(frozen=True)
@@ -201,7 +201,7 @@ class Planner:
         """The ball's earlier plan for the newer p_rein, with its correction (None: it does not
         settle from there, or is refused: a plan from scratch decides). On the requests of recorded
         sessions it costs a quarter of the CPU of a plan from scratch and sends the ball within
-        0.3-0.7 cm (p50; p90 1.0-1.7) of where a fresh correction would (docs/realtime.md)."""
+        0.3-0.7 cm (p50; p90 1.0-1.7) of where a fresh correction would (docs/design/strategy.md)."""
         dv, fit = earlier.dv_out, earlier.fit
         try:
             settled = self._settle_spin(p_rein, earlier.target_xy, free, fit.w_out, dv, earlier.solution, fit)

@@ -27,9 +27,12 @@ CID_MIN = math.exp(-1.0)  # Cid at P_OO
 class RegionConfig:
     """Landing region in the landing frame [m]: polygon (Y, Z) vertices, P_OO, apex height."""
 
-    vertices_yz_m: tuple[tuple[float, float], ...] = param(min_length=3)
-    comfort_yz_m: tuple[float, float] = param()  # P_OO
-    apex_height: float = param(gt=0.0)  # X(P_O); only relative heights matter
+    # A, B, C, D (Y, Z) [m]
+    vertices_yz_m: tuple[tuple[float, float], ...] = param(
+        ((1.9, 0.65), (1.3, 0.4), (1.9, 0.15), (2.4, 0.4)), min_length=3
+    )
+    comfort_yz_m: tuple[float, float] = param((1.9, 0.4))  # P_OO
+    apex_height: float = param(0.6, gt=0.0)  # X(P_O); only relative heights matter
 
     def __post_init__(self) -> None:
         try:

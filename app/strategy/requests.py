@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import replace
 
 from ttbot.bus.messages import PlanReply, PlanRequest
-from ttbot.config.sections import ModeConfig
 from ttbot.physics.model import BallState
 from ttbot.strategy.carried import CarriedPlans
+from ttbot.strategy.mode import ModeConfig
 from ttbot.strategy.planner import Plan, Planner, Refusal, as_planned
 
 

@@ -49,16 +49,16 @@ _Q_COLS = np.array([0, 1, 2, 3, 4, 5, 0, 1, 2, 3, 4, 5, 6, 7, 8])
 class TrackerConfig:
     """The tracker's noise model, gating and track management."""
 
-    sigma_meas_m: float = param(gt=0.0, le=0.1)  # triangulation noise per axis [m]
-    sigma_accel_mps2: float = param(ge=0.0, le=100.0)  # unmodelled acceleration (white) [m/s^2]
-    sigma_spin_radps_per_sqrt_s: float = param(ge=0.0, le=1000.0)  # spin random walk
-    sigma_spin0_radps: float = param(gt=0.0, le=1000.0)  # prior spread of the spin at track start
-    sigma_v0_mps: float = param(gt=0.0, le=20.0)  # velocity spread after the start fit
-    init_points: int = param(ge=2, le=20)  # observations that start a track
-    gate_chi2: float = param(gt=0.0)  # Mahalanobis gate on the 3-D innovation
-    max_misses: int = param(ge=1)  # consecutive gated observations that end a track
-    max_gap_s: float = param(gt=0.0)  # a track unseen this long ends
-    bounce_sigma_v_mps: float = param(ge=0.0, le=5.0)  # velocity uncertainty a bounce adds
+    sigma_meas_m: float = param(0.003, gt=0.0, le=0.1)  # triangulation noise per axis [m]
+    sigma_accel_mps2: float = param(0.3, ge=0.0, le=100.0)  # unmodelled acceleration (white) [m/s^2]
+    sigma_spin_radps_per_sqrt_s: float = param(50.0, ge=0.0, le=1000.0)  # spin random walk
+    sigma_spin0_radps: float = param(100.0, gt=0.0, le=1000.0)  # prior spread of the spin at track start
+    sigma_v0_mps: float = param(2.0, gt=0.0, le=20.0)  # velocity spread after the start fit
+    init_points: int = param(4, ge=2, le=20)  # observations that start a track
+    gate_chi2: float = param(16.27, gt=0.0)  # Mahalanobis gate on the 3-D innovation
+    max_misses: int = param(5, ge=1)  # consecutive gated observations that end a track
+    max_gap_s: float = param(0.1, gt=0.0)  # a track unseen this long ends
+    bounce_sigma_v_mps: float = param(0.6, ge=0.0, le=5.0)  # velocity uncertainty a bounce adds
 
 
 class BallTracker:

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ttbot.physics.prediction import plane_crossing
+from ttbot.schema import param
 from ttbot.tracking.filter import BallTracker
 
 
@@ -41,3 +42,11 @@ def predict_hit(tracker: BallTracker, plane_y: float, bounces_allowed: int) -> H
     project = np.eye(6)
     project[0:3, 1] -= v / v[1]  # remove the along-plane-normal component into a timing error
     return HitPrediction(crossing.t, crossing.p, v, crossing.w, project @ P @ project.T)
+
+
+@dataclass(frozen=True)
+class HittingConfig:
+    """Where the robot strikes: the hitting plane y = plane_y_m (the paper's P_rein lies there)."""
+
+    plane_y_m: float = param(-1.2, ge=-3.0, le=0.0)  # hitting plane y = y_h [m]: the paper's P_rein is predicted there
+    bounces_allowed: int = param(1, ge=0, le=1)  # incoming table bounces before the plane

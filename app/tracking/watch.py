@@ -11,10 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 from ttbot.bus.messages import BallLanding, BallObservation, BallPrediction, BallTrack, Message
-from ttbot.config.sections import HittingConfig
 from ttbot.physics.model import PhysicsParams
 from ttbot.tracking.filter import BallTracker, TrackerConfig
-from ttbot.tracking.hitting import predict_hit
+from ttbot.tracking.hitting import HittingConfig, predict_hit
 
 
 class BallWatch:

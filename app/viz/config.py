@@ -16,12 +16,12 @@ LOOPBACK_NAMES = {"localhost"}
 class ViewerConfig:
     """The Foxglove views: what the scene shows, and where `ttbot view` serves it live."""
 
-    host: str  # the WebSocket server's address: loopback only (see __post_init__)
-    port: int = param(ge=0, le=65535)  # 0: any free port
-    scene_rate_hz: float = param(gt=0.0, le=250.0)  # ball, prediction and racket scene updates at most this often
-    trail_s: float = param(ge=0.0, le=5.0)  # the ball's trail [s]
-    static_period_s: float = param(gt=0.0, le=60.0)  # table, net and region sent again this often [s]
-    prediction_lifetime_s: float = param(gt=0.0, le=10.0)  # a crossing not predicted again fades after this [s]
+    host: str = "127.0.0.1"  # the WebSocket server's address: loopback only (see __post_init__)
+    port: int = param(8765, ge=0, le=65535)  # 0: any free port
+    scene_rate_hz: float = param(30.0, gt=0.0, le=250.0)  # ball, prediction and racket scene updates at most this often
+    trail_s: float = param(0.3, ge=0.0, le=5.0)  # the ball's trail [s]
+    static_period_s: float = param(1.0, gt=0.0, le=60.0)  # table, net and region sent again this often [s]
+    prediction_lifetime_s: float = param(0.5, gt=0.0, le=10.0)  # a crossing not predicted again fades after this [s]
 
     def __post_init__(self) -> None:
         if not is_loopback(self.host):

@@ -13,9 +13,9 @@ from tests.fuzz_messages import Edge, forged, samples
 from ttbot.bus.meaning import EdgeLimits, JointRanges, MeaningCheck
 from ttbot.bus.messages import TOPICS, BallObservation, PlanRequest
 from ttbot.bus.wire import Decoder, encode
-from ttbot.config.edge import edge_check
 from ttbot.services.fsm import FsmNode
 from ttbot.services.tracker import TrackerNode
+from ttbot.settings import edge_check
 
 NOW = 100_000.0
 SAMPLES = samples(NOW)

@@ -20,10 +20,9 @@ from hypothesis import strategies as st
 from tests.fuzz_messages import Mutator, body_of, frames_of, samples
 from ttbot.bus.messages import TOPICS, BallObservation, Heartbeat, Message
 from ttbot.bus.wire import SCHEMA_VERSION, Decoder, checked_decode, encode, encode_stamped, stamp
-from ttbot.config import load_config
-from ttbot.config.edge import edge_check
 from ttbot.errors import SchemaError
 from ttbot.schema import build, param, to_plain, wire_struct
+from ttbot.settings import edge_check, load_config
 
 T0 = 1.0e6  # the receiver's clock [s]
 CHECK = edge_check(load_config(), list(TOPICS))  # with the arm's joint ranges, as the services check

@@ -6,9 +6,11 @@ from pathlib import Path
 
 import pytest
 
-from ttbot.config import config_dir, load_config
+from ttbot.config import config_dir, load_layers, merge_layers
 from ttbot.config.loader import parse_set
+from ttbot.config.report import effective_keys
 from ttbot.errors import ConfigError
+from ttbot.settings import load_config
 
 
 def write(tmp_path: Path, text: str, name: str = "overlay.toml") -> Path:
@@ -107,13 +109,52 @@ def test_missing_file_and_invalid_toml_are_one_line_each(tmp_path):
 
 def test_a_missing_key_is_reported_against_the_file_that_lacks_it(tmp_path, monkeypatch):
     default = (config_dir() / "default.toml").read_text()
-    (tmp_path / "default.toml").write_text(default.replace("k_d = 0.162", ""))
+    (tmp_path / "default.toml").write_text(default.replace('racket_frame = "racket"', ""))
     monkeypatch.setenv("TTBOT_CONFIG_DIR", str(tmp_path))
     with pytest.raises(ConfigError) as err:
         load_config()
     assert str(err.value) == (
-        f"{tmp_path / 'default.toml'}: physics.ball.k_d: expected a number, found nothing (missing key)"
+        f"{tmp_path / 'default.toml'}: arm.racket_frame: expected a string, found nothing (missing key)"
     )
+
+
+@pytest.mark.parametrize(
+    ("pair", "old", "new"),
+    [
+        ("sim.time_scale=0.5", "sim.time_scale", "clock.scale"),
+        ("sim.clock_epoch_s=1.0", "sim.clock_epoch_s", "clock.epoch_s"),
+        ("world.k_d_scale=1.1", "world", "sim.world"),
+        ("experiment.seed=4", "experiment", "sim.experiment"),
+        ("perception.render.seed=2", "perception.render", "sim.render"),
+    ],
+)
+def test_a_key_under_its_old_name_gets_one_line_naming_the_new_one(pair, old, new):
+    with pytest.raises(ConfigError) as err:
+        load_config([], [pair])
+    assert str(err.value).startswith(f"--set: {old}: expected the key {new} (its new name)")
+
+
+def test_an_old_name_in_an_overlay_file_names_the_file(tmp_path):
+    overlay = write(tmp_path, "[world]\nk_d_scale = 1.1\n")
+    with pytest.raises(ConfigError, match=rf"^{overlay}: world: expected the key sim.world \(its new name\)"):
+        load_config([overlay])
+
+
+def test_the_default_file_holds_only_the_robots_own_keys_and_the_code_the_rest(cfg):
+    """Every key of config/default.toml is one without a default in the code (a robot's set-up),
+    and every key without a default in the code is in the file: each key is declared once."""
+    origin = merge_layers(load_layers())[1]
+    keys = list(effective_keys(cfg, origin))
+    in_file = {k.path for k in keys if k.source.endswith("default.toml")}
+    required = {k.path for k in keys if k.source != "default"}
+    assert in_file == required
+    assert 60 <= len(in_file) <= 120 < len(keys)
+
+
+def test_every_key_has_one_comment_from_the_dataclass_that_owns_it(cfg):
+    origin = merge_layers(load_layers())[1]
+    undocumented = [k.path for k in effective_keys(cfg, origin) if not k.comment]
+    assert undocumented == []
 
 
 def test_malformed_set_pair_is_rejected():
@@ -122,13 +163,13 @@ def test_malformed_set_pair_is_rejected():
 
 
 def test_only_a_simulation_may_run_slowed():
-    assert load_config([], ["sim.time_scale=0.5"]).sim.clock.scale == 0.5
+    assert load_config([], ["clock.scale=0.5"]).clock.scale == 0.5
     with pytest.raises(ConfigError, match="live cameras ca"):
-        load_config([], ["sim.time_scale=0.5", 'cameras.ca.source="0"'])
+        load_config([], ["clock.scale=0.5", 'cameras.ca.source="0"'])
     with pytest.raises(ConfigError, match="real drives"):
-        load_config([], ["sim.time_scale=0.5", "can.simulated=false"])
-    with pytest.raises(ConfigError, match=r"sim\.time_scale"):
-        load_config([], ["sim.time_scale=1.5"])
+        load_config([], ["clock.scale=0.5", "can.simulated=false"])
+    with pytest.raises(ConfigError, match=r"clock\.scale"):
+        load_config([], ["clock.scale=1.5"])
 
 
 def test_the_capture_pairs_are_capture_cameras_enough_for_a_point_or_empty():

@@ -9,7 +9,7 @@ import pytest
 
 from ttbot.arm.kinematics import ArmModel
 from ttbot.bus.messages import ArmCommand, ArmLease, ArmState, BallPrediction, FsmState, PlanReply, PlanRequest
-from ttbot.config.loader import config_dir
+from ttbot.config import config_dir
 from ttbot.fsm.machine import RobotFsm
 from ttbot.physics.model import BallState
 from ttbot.strategy.planner import Plan, Planner

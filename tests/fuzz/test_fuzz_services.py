@@ -21,7 +21,6 @@ from hypothesis import strategies as st
 
 from tests.fuzz_messages import Edge, Mutator, frames_of, hypothesis_bodies
 from ttbot.bus.messages import PlanRequest
-from ttbot.config import Config, load_config
 from ttbot.services.capture import CaptureNode
 from ttbot.services.fsm import FsmNode
 from ttbot.services.recorder import RecorderNode
@@ -29,6 +28,7 @@ from ttbot.services.runtime import Node
 from ttbot.services.sim import SimNode
 from ttbot.services.strategy import StrategyNode
 from ttbot.services.tracker import TrackerNode
+from ttbot.settings import Config, load_config
 
 MESSAGES = int(os.environ.get("TTBOT_FUZZ_MESSAGES", "100000"))
 T0 = 1.0e6  # the receiver's clock at the start [s]
@@ -56,7 +56,7 @@ NODES: dict[str, Callable[[Config], Node]] = {
 
 
 def topics_of(name: str, edge: Edge) -> list[str]:
-    return [t for ts in edge.node.inputs().values() for t in ts] + list(EXTRA_TOPICS.get(name, ()))
+    return list(edge.node.inputs()) + list(EXTRA_TOPICS.get(name, ()))
 
 
 def make_edge(name: str, cfg: Config, request) -> Edge:

@@ -25,7 +25,7 @@ def stereo(cfg, hd: bool):
         if hd:  # 1280 x 1024, same field of view
             c = replace(c, width=1280, height=1024, fx=2 * c.fx, fy=2 * c.fy, cx=639.5, cy=511.5)
         cams[name] = Camera.of(name, c)
-    renderers = {n: Renderer(cams[n], cfg.perception.render, cfg.physics.ball.radius_m, 0.001) for n in cams}
+    renderers = {n: Renderer(cams[n], cfg.sim.render, cfg.physics.ball.radius_m, 0.001) for n in cams}
     return cams, renderers
 
 
@@ -61,7 +61,7 @@ def test_the_live_path_draws_the_ball_the_full_frame_renderer_draws_and_restores
     the patch's noise has the configured spread, and the last ball's patch is background again."""
     cams, renderers = stereo(cfg, False)
     det = BallDetector(cfg.perception.detector)
-    live = Renderer(cams["ca"], cfg.perception.render, cfg.physics.ball.radius_m, 0.001)
+    live = Renderer(cams["ca"], cfg.sim.render, cfg.physics.ball.radius_m, 0.001)
     gaps = []
     for truth in flight(cfg, 60):
         full = det.detect(renderers["ca"].render(truth.p, truth.v))
@@ -74,13 +74,13 @@ def test_the_live_path_draws_the_ball_the_full_frame_renderer_draws_and_restores
     frame = live.render_live(np.array([0.0, -10.0, 5.0]), np.zeros(3))  # behind the camera: no ball
     assert np.array_equal(frame, live._live_background) and not np.array_equal(drawn, frame[y0:y1, x0:x1])
     noise = np.concatenate([live._live_noise(20, 20).ravel() for _ in range(200)])
-    assert abs(noise.std() - cfg.perception.render.noise_sigma) < 0.05 * cfg.perception.render.noise_sigma
+    assert abs(noise.std() - cfg.sim.render.noise_sigma) < 0.05 * cfg.sim.render.noise_sigma
     assert abs(noise.mean()) < 0.1
 
 
 def test_the_region_of_interest_ignores_a_distractor_that_full_frame_search_could_take(cfg):
     cams, _ = stereo(cfg, False)
-    render_cfg = replace(cfg.perception.render, distractors=4, seed=9)
+    render_cfg = replace(cfg.sim.render, distractors=4, seed=9)
     r = Renderer(cams["ca"], render_cfg, cfg.physics.ball.radius_m, 0.001)
     p = np.array([0.1, 0.4, 0.3])
     truth_px = cams["ca"].project(p[None])[0]
@@ -141,7 +141,7 @@ def test_frame_sources_replay_a_video_file_and_render_the_simulated_ball(cfg, tm
     from ttbot.perception.sources import SyntheticSource, open_source
 
     cam = Camera.of("ca", cfg.cameras["ca"])
-    renderer = Renderer(cam, cfg.perception.render, 0.02, 0.001)
+    renderer = Renderer(cam, cfg.sim.render, 0.02, 0.001)
     video = tmp_path / "ca.avi"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 200.0, cam.size)
     for p in ([0.1, 0.5, 0.3], [0.1, 0.45, 0.3], [0.1, 0.4, 0.3]):

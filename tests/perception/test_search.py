@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ttbot.config.loader import config_dir
+from ttbot.config import config_dir
 from ttbot.perception.camera import Camera
 from ttbot.perception.search import BallInView, PairOfFlight
 

@@ -9,11 +9,11 @@ from dataclasses import replace
 
 import pytest
 
-from ttbot.config import Config
 from ttbot.services.auth import create_keys
 from ttbot.services.registry import key_names
 from ttbot.services.runtime import Service
 from ttbot.services.transport import keys_dir
+from ttbot.settings import Config
 
 
 @pytest.fixture

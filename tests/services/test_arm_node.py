@@ -92,7 +92,7 @@ def test_a_newer_prediction_moves_the_setpoint_at_the_next_cycle_and_reports_its
 def test_another_balls_prediction_or_a_disabled_correction_leaves_the_stroke(cfg, now, enabled, ball_id, counter):
     node = node_for(cfg, enabled)
     try:
-        assert ("tracker" in node.inputs()) is enabled
+        assert ("ball.prediction" in node.inputs()) is enabled
         cmd = strike_command(node, now)
         state, before, after = run(node, cmd, prediction(cmd, 0.02, ball_id, t_capture=now + 0.001), now)
         assert np.array_equal(after, before)

@@ -88,7 +88,7 @@ class ArmInput(Node):
         self.commands: list[float] = []
 
     def inputs(self):
-        return {"fsm": ("arm.command",)}
+        return ("arm.command",)
 
     def on_message(self, msg, now):
         self.commands.append(msg.q[0])

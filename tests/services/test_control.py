@@ -57,7 +57,7 @@ class Echo(Node):
     name = "tracker"
 
     def inputs(self):
-        return {}
+        return ()
 
     def on_message(self, msg, now):
         return []

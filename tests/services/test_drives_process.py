@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 from ttbot.bus.messages import ArmLease
-from ttbot.config import load_config
 from ttbot.services.arm import ArmNode
 from ttbot.services.auth import create_keys
 from ttbot.services.registry import key_names
+from ttbot.settings import load_config
 
 
 def start_drives(sets: list[str]) -> subprocess.Popen:

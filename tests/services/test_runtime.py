@@ -20,6 +20,7 @@ import zmq
 from tests.services.conftest import run_with, secured
 from ttbot.bus.messages import BallObservation, BallPrediction, FsmState, Heartbeat, PlanRequest, SimTruth
 from ttbot.bus.wire import encode
+from ttbot.clock import Clock
 from ttbot.services.runtime import GcWatch, Harness, Node, Service
 from ttbot.services.tracker import TrackerNode
 from ttbot.services.transport import Publisher, Subscriber, endpoint
@@ -52,7 +53,7 @@ class Recording(Node):
         self.state, self.reason = "running", ""
 
     def inputs(self):
-        return {"sim": ("sim.truth",)}
+        return ("sim.truth",)
 
     def on_message(self, msg, now):
         if getattr(msg, "ball_id", 0) == POISON:
@@ -259,7 +260,7 @@ def test_a_slowed_service_ticks_at_its_period_in_simulated_time_and_stamps_that_
             self.ticks: list[tuple[float, float]] = []  # (simulated now, wall time)
 
         def inputs(self):
-            return {}
+            return ()
 
         def on_message(self, msg, now):
             return []
@@ -271,7 +272,7 @@ def test_a_slowed_service_ticks_at_its_period_in_simulated_time_and_stamps_that_
             return [SimTruth(t=now, ball_id=0, p=(0.0,) * 3, v=(0.0,) * 3, w=(0.0,) * 3)]
 
     epoch = time.time()
-    c = replace(bus_cfg, sim=replace(bus_cfg.sim, time_scale=0.25, clock_epoch_s=epoch))
+    c = replace(bus_cfg, clock=Clock(0.25, epoch))
     node = Ticker()
     service = Service(node, c)
     ctx = zmq.Context()
@@ -450,7 +451,7 @@ class SlowPlanner(Node):
         self.planned: list[int] = []
 
     def inputs(self):
-        return {}
+        return ()
 
     def on_message(self, msg, now):
         time.sleep(0.005)
@@ -507,7 +508,7 @@ def test_3000_plan_requests_do_not_silence_the_strategy_engine(bus_cfg):
 
 FLOOD = """
 import sys, time, zmq
-from ttbot.config import load_config
+from ttbot.settings import load_config
 from ttbot.services.transport import Publisher, Security, endpoint
 cfg = load_config(sets=[sys.argv[1]])
 ctx = zmq.Context()
@@ -527,9 +528,10 @@ def test_100k_malformed_messages_do_not_stop_the_other_inputs_nor_the_heartbeat(
 
     class TwoInputs(Recording):
         def inputs(self):
-            return {"sim": ("sim.truth",), "tracker": ("ball.observation",)}
+            return ("sim.truth", "ball.observation")
 
-    c = replace(bus_cfg, bus=replace(bus_cfg.bus, heartbeat_period_s=0.1, rcvhwm=100_000))
+    flow = {**bus_cfg.bus.dataflow, "ball.observation": ("tracker",)}  # here the "tracker" feeds the observations
+    c = replace(bus_cfg, bus=replace(bus_cfg.bus, heartbeat_period_s=0.1, rcvhwm=100_000, dataflow=flow))
     node = TwoInputs()
     service = Service(node, c)
     flooder = subprocess.Popen([sys.executable, "-c", FLOOD, f'bus.runtime_dir="{tmp_path}"'])

@@ -6,7 +6,8 @@ import json
 
 import pytest
 
-from ttbot.config import config_dir, load_config
+from ttbot.config import config_dir
+from ttbot.settings import load_config
 from ttbot.sim.ball_states import load_ball_states
 from ttbot.sim.experiment import run_experiment
 from ttbot.tools.cli import main
@@ -45,9 +46,9 @@ def test_every_condition_ran_its_returns(paper):
 @pytest.mark.usefixtures("shared_data")
 def test_experiment_command_prints_the_table_and_json(capsys, tmp_path):
     sets = [
-        "experiment.offline_returns=30",
-        "experiment.returns_per_condition=20",
-        "experiment.conditions=['none','full']",
+        "sim.experiment.offline_returns=30",
+        "sim.experiment.returns_per_condition=20",
+        "sim.experiment.conditions=['none','full']",
     ]
     args = ["experiment", "--json", "--plot", str(tmp_path)]
     for s in sets:
@@ -67,7 +68,7 @@ def test_the_experiment_can_perceive_p_rein_through_the_real_tracker(shared_data
 
     from ttbot.sim.experiment import Session
 
-    cfg = load_config([], ["world.perception=tracker"])
+    cfg = load_config([], ["sim.world.perception=tracker"])
     balls = load_ball_states(shared_data / cfg.sim.ball_states).towards_robot()
     session = Session(cfg, balls, cfg.physics, seed=1)
     errors = []
@@ -91,7 +92,7 @@ def test_the_planner_sees_the_spin_estimate_exactly_when_the_robot_would(shared_
 
     spins = {}
     for use in (True, False):
-        cfg = load_config([], [f"world.perception={perception}", f"strategy.use_spin_estimate={str(use).lower()}"])
+        cfg = load_config([], [f"sim.world.perception={perception}", f"strategy.use_spin_estimate={str(use).lower()}"])
         balls = load_ball_states(shared_data / cfg.sim.ball_states).towards_robot()
         session = Session(cfg, balls, cfg.physics, seed=4)
         seen = [session._perceive(*session._incoming()) for _ in range(10)]

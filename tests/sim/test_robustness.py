@@ -10,7 +10,7 @@ from ttbot.sim.robustness import NOISES, check_targets, draw_world
 
 
 def test_drawn_worlds_stay_in_the_ranges_and_differ(cfg):
-    base = cfg.world
+    base = cfg.sim.world
     rng = np.random.default_rng(0)
     worlds = [draw_world(base, cfg.physics.table.restitution, rng) for _ in range(200)]
     drag = np.array([w.k_d_scale for w in worlds]) / base.k_d_scale

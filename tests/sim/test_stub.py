@@ -8,7 +8,7 @@ import pytest
 from ttbot.arm.kinematics import ArmModel
 from ttbot.arm.strike import face_centre
 from ttbot.bus.messages import ArmState, SimEvent
-from ttbot.config.loader import config_dir
+from ttbot.config import config_dir
 from ttbot.physics.model import BallState
 from ttbot.physics.prediction import plane_crossing
 from ttbot.physics.trajectory import Stop, fly

@@ -11,9 +11,9 @@ import pytest
 
 from tests.strategy.test_memory import record
 from ttbot.bus.messages import ArmCommand, BallLanding, BallPrediction, PlanReply, PlanRequest
-from ttbot.config import load_config
 from ttbot.services.runtime import Harness
 from ttbot.services.strategy import StrategyNode, record_bounds
+from ttbot.settings import load_config
 from ttbot.strategy.memory import COLUMNS, Memory
 
 PREDICTION = BallPrediction(

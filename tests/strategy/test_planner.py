@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ttbot.config import load_config
 from ttbot.physics.model import BallState
+from ttbot.settings import load_config
 from ttbot.strategy.planner import Plan, Planner, Refusal, nominal_landing
 
 P_REIN = BallState.of(0.5, [0.1, -1.2, 0.25], [0.2, -5.5, 1.0], [0.0, 0.0, 0.0])

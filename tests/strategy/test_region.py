@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from ttbot.config import load_config
 from ttbot.errors import ConfigError, PlanningRefusal
+from ttbot.settings import load_config
 from ttbot.strategy.designation import to_world
 from ttbot.strategy.planner import Planner
 from ttbot.strategy.region import LandingRegion, RegionConfig

@@ -33,7 +33,7 @@ def test_a_drive_in_fault_shows_its_state_and_error_history(cfg):
             [1, 2],
             config_dir() / cfg.can.eds,
             0.004,
-            replace(sim_drive_config(cfg.can, cfg.sim.clock), counts_per_rev=(524288.0,) * 2),
+            replace(sim_drive_config(cfg.can, cfg.clock), counts_per_rev=(524288.0,) * 2),
             [0, 0],
         )
         bank.fault(1, code=0x2310)

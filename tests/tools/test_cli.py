@@ -28,6 +28,9 @@ def test_config_show_prints_toml_that_loads_back(tmp_path, capsys):
     assert main(["config", "show", "--set", "physics.ball.k_d=0.125"]) == 0
     shown = tmp_path / "shown.toml"
     shown.write_text(capsys.readouterr().out)
+    lines = {line.split(" = ")[0]: line for line in shown.read_text().splitlines() if " = " in line}
+    assert lines["k_d"].endswith("(--set)") and "drag" in lines["k_d"]  # its comment, where its value came from
+    assert lines["racket_frame"].endswith("(config/default.toml)") and lines["ik_damping"].endswith("(default)")
     assert main(["config", "check", "--config", str(shown)]) == 0
     assert main(["config", "show", "--json", "--config", str(shown)]) == 0
     assert json.loads(capsys.readouterr().out.split("\n", 1)[1])["physics"]["ball"]["k_d"] == 0.125
@@ -53,6 +56,6 @@ def test_the_operator_commands_load_neither_the_arm_model_nor_the_viewer():
     """`ttbot status` answers in a fraction of a second: importing pinocchio, scipy and the
     Foxglove SDK alone took 0.5 s of its 1.1 s here."""
     heavy = "{'pinocchio', 'scipy', 'foxglove'}"
-    code = f"import sys, tools.cli, tools.service_cmd; print(sorted({heavy} & set(sys.modules)))"
+    code = f"import sys, ttbot.tools.cli, ttbot.tools.service_cmd; print(sorted({heavy} & set(sys.modules)))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"

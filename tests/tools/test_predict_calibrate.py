@@ -164,7 +164,7 @@ def test_calibrate_table_finds_a_tilted_surface_and_prints_the_overlay(cfg, tmp_
     assert code == 0
     overlay = tmp_path / "table.toml"
     overlay.write_text("\n".join(line for line in out.splitlines() if not line.startswith("#")))
-    from ttbot.config import load_config
+    from ttbot.settings import load_config
 
     table = load_config([str(overlay)]).physics.table
     assert table.surface_z_m == pytest.approx(-0.024, abs=0.002)
@@ -240,7 +240,7 @@ def test_calibrate_tracker_prints_the_spin_prior_overlay_the_config_takes(cfg, t
     assert out.startswith("# 4 flights scored 200 ms before y = -1.2 m")
     overlay = tmp_path / "tracker.toml"
     overlay.write_text(out)
-    from ttbot.config import load_config
+    from ttbot.settings import load_config
 
     chosen = float(out.split("sigma_spin0_radps = ")[1])
     assert load_config([str(overlay)]).tracker.sigma_spin0_radps == chosen

@@ -64,7 +64,7 @@ def test_a_nice_level_below_zero_that_is_not_permitted_leaves_the_normal_level_a
         raise PermissionError(1, "Operation not permitted")
 
     monkeypatch.setattr(supervisor_module.os, "nice", refuse)
-    supervisor_module._schedule(-5, 0)  # in the child, before the service runs: no exception
+    supervisor_module.schedule(-5, 0)  # in the child, before the service runs: no exception
     assert capsys.readouterr().err == "nice -5 not permitted here: the normal level\n"
 
 
@@ -88,7 +88,7 @@ def runtime(cfg, tmp_path) -> list[str]:
 
 def status_pid(tmp_path, name: str, timeout_s: float) -> int | None:
     """The pid a running service reports on its control socket."""
-    from ttbot.config import load_bus
+    from ttbot.bus.config import load_bus
     from ttbot.services.control import ask_all
 
     bus = load_bus(sets=[f'bus.runtime_dir="{tmp_path}"'])

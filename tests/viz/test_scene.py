@@ -13,8 +13,9 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from ttbot.arm.kinematics import ArmModel
 from ttbot.bus.messages import ArmCommand, ArmState, BallPrediction, FsmState, PlanReply, SimEvent, SimTruth
-from ttbot.config import config_dir, load_config
+from ttbot.config import config_dir
 from ttbot.errors import ConfigError
+from ttbot.settings import load_config
 from ttbot.tools.export_cmd import scene_builder
 from ttbot.viz.layout import layout_json
 from ttbot.viz.scene import JSON_TOPICS, SCENE_TOPICS, view_topics

@@ -6,30 +6,37 @@ status`) read it without the domain modules the rest of the schema imports.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
+from ttbot.config import load_table
 from ttbot.errors import SchemaError
 from ttbot.schema import param
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class BusConfig:
     """ZeroMQ transport. Endpoints may use {runtime_dir}; tcp:// lets hosts be separate.
 
     CURVE (services/auth.py, services/transport.py): every tcp:// socket, the fsm's and the
     tracker's PUB (the arm's inputs) and the control sockets always; the other ipc:// sockets
-    when curve_ipc is on."""
+    when curve_ipc is on.
+
+    The dataflow is the wiring: a node names its inputs by topic, and the runtime subscribes to
+    every service this table names for each (a second camera PC is one more name here)."""
 
     runtime_dir: str  # "" = $RUNTIME_DIRECTORY (systemd), else $XDG_RUNTIME_DIR/ttbot, else a temp dir
     keys_dir: str  # the CURVE key folder (ttbot keys init); may use {runtime_dir}
-    curve_ipc: bool  # CURVE on the ipc:// sockets too
-    sndhwm: int = param(ge=1, le=1_000_000)  # messages queued per subscriber before dropping
-    rcvhwm: int = param(ge=1, le=1_000_000)
-    heartbeat_period_s: float = param(ge=0.01, le=60.0)  # more often than 100 Hz is a busy loop, not a heartbeat
-    heartbeat_timeout_s: float = param(gt=0.0, le=600.0)  # a service silent this long is stale
+    curve_ipc: bool = True  # CURVE on the ipc:// sockets too
+    sndhwm: int = param(100, ge=1, le=1_000_000)  # messages queued per subscriber before dropping
+    rcvhwm: int = param(100, ge=1, le=1_000_000)  # messages queued per subscription before dropping
+    heartbeat_period_s: float = param(0.5, ge=0.01, le=60.0)  # more often than 100 Hz is a busy loop, not a heartbeat
+    heartbeat_timeout_s: float = param(2.0, gt=0.0, le=600.0)  # a service silent this long is stale
     endpoints: dict[str, str]  # service name -> the endpoint its PUB socket binds
     control_endpoints: dict[str, str]  # service name -> its control socket (ROUTER, operator keys only)
     plan_endpoint: str  # the strategy service's ROUTER
+    dataflow: dict[str, tuple[str, ...]]  # topic -> the services that publish it (the wiring)
 
     def __post_init__(self) -> None:
         if self.heartbeat_timeout_s < 2.0 * self.heartbeat_period_s:
@@ -42,6 +49,13 @@ class BusConfig:
                 "control_endpoints", f"one per service of bus.endpoints ({', '.join(self.endpoints)})",
                 sorted(self.control_endpoints),
             )  # fmt: skip
+        for topic, publishers in self.dataflow.items():
+            unknown = [p for p in publishers if p not in self.endpoints]
+            if unknown or not publishers:
+                raise SchemaError(
+                    f"dataflow.{topic}", f"one or more names of bus.endpoints ({', '.join(self.endpoints)})",
+                    list(publishers),
+                )  # fmt: skip
         seen: dict[str, str] = {}
         for key, address in [
             *((f"endpoints.{k}", v) for k, v in self.endpoints.items()),
@@ -79,3 +93,8 @@ class BusOnly:
     """The part of Config that operator commands reading only the bus get (`cfg.bus` either way)."""
 
     bus: BusConfig
+
+
+def load_bus(files: Sequence[str | Path] = (), sets: Sequence[str] = ()) -> BusConfig:
+    """Only the [bus] table of the config's layers, validated (fast: for operator tools such as ttbot status)."""
+    return load_table(BusConfig, files, sets, key="bus")
