@@ -10,11 +10,17 @@ runs on the frame; its capture time (`t_capture`, the start of the latency measu
 setpoint) is the trigger's.
 A capture that falls behind skips to the newest trigger (`latest_only`, counted as superseded),
 as a camera with a one-frame buffer drops frames: the pipeline never works on old frames.
-Live cameras are read by a timer at their frame rate; `t_capture` is when a frame is handed over.
+Machine-vision cameras (source "pylon": app/perception/rig.py) are triggered together by the
+timer at their rate; each trigger's frames come out as one set, and the newest set (complete, or
+past its timeout with at least `capture.min_cameras` frames) is observed with its exposure time
+on the host clock as `t` and `t_capture`; a removed camera is reopened when it is back, and the
+capture goes on with the others. Other live cameras (OpenCV's VideoCapture) are read by the timer
+at their frame rate; `t_capture` is when a frame is handed over.
 """
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 
@@ -27,12 +33,14 @@ from ttbot.errors import DeviceError
 from ttbot.perception.camera import Camera
 from ttbot.perception.detect import BallDetector
 from ttbot.perception.render import Renderer
+from ttbot.perception.rig import CameraRig
 from ttbot.perception.search import BallInView, LostSearch, PairOfFlight, PixelTrack
 from ttbot.perception.sources import FrameSource, SyntheticSource, open_source
 from ttbot.perception.triangulate import pair_by_time, triangulate
 from ttbot.services.runtime import Node
 from ttbot.settings import Config
 
+log = logging.getLogger("ttbot.capture")
 OUT_OF_SIGHT_M = np.array([0.0, 0.0, -10.0])  # where an empty scene's ball is drawn: below every camera's view
 
 
@@ -44,8 +52,12 @@ class CaptureNode(Node):
         names = list(cfg.capture.cameras)
         self.cameras = {n: Camera.of(n, cfg.cameras[n], config_dir()) for n in names}
         self.simulated = all(cfg.cameras[n].source == "sim" for n in names)
+        pylon = [n for n in names if cfg.cameras[n].source == "pylon"]
+        if pylon and len(pylon) != len(names):
+            raise DeviceError("capture: pylon cameras and other sources cannot be mixed in one capture process")
+        self.rig = CameraRig({n: cfg.cameras[n] for n in names}, cfg.capture.rig) if pylon else None
         self.sources: dict[str, FrameSource] = {}
-        for n in names:
+        for n in names if self.rig is None else ():
             cam_cfg = cfg.cameras[n]
             renderer = (
                 Renderer(self.cameras[n], cfg.sim.render, cfg.physics.ball.radius_m, cam_cfg.exposure_s)
@@ -56,6 +68,7 @@ class CaptureNode(Node):
         if not self.simulated and any(isinstance(s, SyntheticSource) for s in self.sources.values()):
             raise DeviceError("capture: rendered ('sim') and live cameras cannot be mixed in one capture process")
         self.tick_period_s = None if self.simulated else 1.0 / max(cfg.cameras[n].fps for n in names)
+        self.min_cameras = cfg.capture.min_cameras
         self.detector = BallDetector(cfg.perception.detector)
         self.pixels = {n: PixelTrack() for n in names}
         self.count = {
@@ -67,6 +80,7 @@ class CaptureNode(Node):
             "search_skipped": 0,
             "out_of_view": 0,
             "pair_fallbacks": 0,
+            "sets_superseded": 0,
         }
         self.search = LostSearch(cfg.capture.lost_search_every)
         self.in_view = BallInView(cfg.capture.view_horizon_s, cfg.perception.detector.roi_half_px)
@@ -98,7 +112,28 @@ class CaptureNode(Node):
 
         return self._observe(msg.t, tuple(self.sources), rendered, msg.t)
 
+    def start(self, now: float) -> list[Message]:
+        if self.rig is not None:
+            for problem in self.rig.start(now):
+                log.warning("camera not open", extra={"fields": {"problem": problem}})
+        return []
+
+    def health(self) -> str:
+        if self.rig is not None and len(self.rig.open_cameras) < self.min_cameras:
+            return "fault"
+        return "running"
+
+    def health_reason(self) -> str:
+        if self.rig is None:
+            return ""
+        absent = self.rig.absent()
+        if len(self.rig.open_cameras) < self.min_cameras:
+            return f"fewer than {self.min_cameras} cameras open: " + "; ".join(absent.values())
+        return "; ".join(absent.values())
+
     def on_tick(self, now: float) -> list[Message]:
+        if self.rig is not None:
+            return self._on_trigger(now)
         frames = {}
         for name, source in self.sources.items():
             got = source.read()
@@ -115,6 +150,19 @@ class CaptureNode(Node):
         group = groups[0]
         t = float(np.mean([frames[n][0] for n in group]))
         return self._observe(t, tuple(group), frames.__getitem__, time.time())
+
+    def _on_trigger(self, now: float) -> list[Message]:
+        """One trigger period of the rig: the newest set with enough cameras is observed."""
+        complete, incomplete = self.rig.step(now)
+        usable = complete + [s for s in incomplete if len(s.frames) >= self.min_cameras]
+        if not usable:
+            return []
+        newest = max(usable, key=lambda s: s.t_s)
+        self.count["sets_superseded"] += len(usable) - 1
+        if not self._searching():
+            return []
+        frames = {n: (f.t_exposure_s, f.image) for n, f in newest.frames.items()}
+        return self._observe(newest.t_s, tuple(frames), frames.__getitem__, newest.t_s)
 
     def _searching(self) -> bool:
         searched = self.search.searched(any(track.last is not None for track in self.pixels.values()))
@@ -185,8 +233,11 @@ class CaptureNode(Node):
         return seen, pixels
 
     def counters(self) -> dict[str, int]:
-        return {**self.count, "render_cpu_ms": int(1000 * self.render_cpu_s)}
+        rig = {} if self.rig is None else self.rig.counters()
+        return {**self.count, **rig, "render_cpu_ms": int(1000 * self.render_cpu_s)}
 
     def close(self) -> None:
         for source in self.sources.values():
             source.close()
+        if self.rig is not None:
+            self.rig.close()

@@ -10,6 +10,7 @@ Two markers sort the suite (applied here, from one table, so a test module stays
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections.abc import Iterator
@@ -19,6 +20,10 @@ import pytest
 
 from ttbot.settings import Config, load_config
 from ttbot.sim.ball_states import shared_data_dir
+
+# pylon reads this when its transport layers load (the first import of pypylon in a process):
+# every test process and its children see Basler's four emulated cameras, 0815-0000..0003
+os.environ.setdefault("PYLON_CAMEMU", "4")
 
 SLOW_MODULES = {
     "arm/test_canopen.py",
@@ -52,10 +57,11 @@ SLOW_TESTS = {
     "services/test_transport.py::test_a_service_process_beats_reloads_on_sighup_and_stops_cleanly_on_sigterm",
     "tools/test_cli.py::test_config_check_accepts_the_default_and_reports_bad_config_in_one_line",
     "tools/test_cli.py::test_the_operator_commands_load_neither_the_arm_model_nor_the_viewer",
-    "bus/test_wire_equivalence.py::test_mutated_bodies_get_the_old_decoders_decisions",
+    "bus/test_wire_equivalence.py::test_mutated_bodies_get_the_checked_decoders_decisions",
 }
 ALONE = {
     "tools/test_sim_system.py",  # rallies at time scale 1: the robot's real-time figures
+    "perception/test_pylon_rig.py",  # emulated cameras at their rate: a busy host misses triggers
     "services/test_transport.py::test_a_timer_tick_is_one_wake_up_of_the_loop_and_never_early",
 }
 
@@ -87,7 +93,7 @@ def shared_data(cfg: Config) -> Path:
 @pytest.fixture(autouse=True)
 def no_thread_left_behind() -> Iterator[None]:
     """A non-daemon thread a test leaves running is joined at interpreter exit: pytest would never
-    end (a CI run once sat 65 min after its summary on a thread blocked in zmq's Context.term)."""
+    end after its summary (a thread blocked in zmq's Context.term waits for ever)."""
     before = set(threading.enumerate())
     yield
     deadline = time.monotonic() + 5.0

@@ -9,6 +9,7 @@ from ttbot.tools import (
     arm_cmd,
     bench,
     calibrate_cmd,
+    cameras_cmd,
     config_cmd,
     drives_cmd,
     experiment_cmd,
@@ -40,6 +41,7 @@ COMMANDS = (
     arm_cmd,
     drives_cmd,
     calibrate_cmd,
+    cameras_cmd,
     keys_cmd,
     view_cmd,
 )

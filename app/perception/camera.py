@@ -9,9 +9,10 @@ intrinsics when given.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -20,6 +21,22 @@ from ttbot.errors import ConfigError
 from ttbot.schema import param
 
 UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-10)
+
+
+@dataclass(frozen=True)
+class PylonConfig:
+    """A Basler camera through pypylon (source "pylon"): which one, its AOI offsets, format, trigger."""
+
+    serial: str = ""  # the camera's serial number (emulated cameras: 0815-0000, 0815-0001, ...)
+    pixel_format: str = "BayerRG8"  # the sensor's output: Mono8, BayerRG8 (and BG, GR, GB), RGB8, BGR8
+    offset_x: int = param(0, ge=0, le=8192)  # AOI offset from the sensor's left edge [px] (size: width, height)
+    offset_y: int = param(0, ge=0, le=8192)  # AOI offset from the sensor's top edge [px]
+    gain_db: float = param(0.0, ge=0.0, le=48.0)  # analogue gain [dB]
+    trigger: Literal["software", "hardware", "free"] = "software"  # who starts an exposure ("free": its own rate)
+    trigger_line: str = "Line1"  # the input line of a hardware trigger (shared by every camera)
+    trigger_activation: Literal["RisingEdge", "FallingEdge"] = "RisingEdge"  # the edge a hardware trigger fires on
+    buffers: int = param(8, ge=2, le=256)  # grab buffers the driver fills (a slow host drops frames beyond them)
+    image_folder: str = ""  # the emulator only: a folder of images it plays in order ("" for its test pattern)
 
 
 @dataclass(frozen=True)
@@ -38,7 +55,8 @@ class CameraConfig:
     position_m: tuple[float, float, float] = param()  # optical centre, world frame
     look_at_m: tuple[float, float, float] = param()  # a point on the optical axis, world frame
     calibration_file: str  # OpenCV YAML overriding the intrinsics ("" for none)
-    source: str  # "sim" (rendered), a device index "0", a video file or a GStreamer pipeline
+    source: str  # "sim" (rendered), "pylon" (a Basler camera), a device index "0", a video file or a pipeline
+    device: PylonConfig = field(default_factory=PylonConfig)  # the pylon camera behind source "pylon"
 
 
 @dataclass(frozen=True)

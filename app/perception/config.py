@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from ttbot.perception.detect import DetectorConfig
+from ttbot.perception.rig import RigConfig
 from ttbot.schema import param
 
 
@@ -18,6 +19,7 @@ class CaptureConfig:
     view_horizon_s: float = param(0.02, ge=0.0, le=1.0)  # a camera that lost the ball looks where others see it [s]
     incoming_cameras: tuple[str, ...]  # read first while the ball flies towards the robot (empty: all)
     return_cameras: tuple[str, ...]  # read first while it flies away, after the robot's hit (empty: all)
+    rig: RigConfig = field(default_factory=RigConfig)  # the machine-vision cameras (source "pylon")
 
 
 @dataclass(frozen=True)
