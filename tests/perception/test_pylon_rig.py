@@ -10,6 +10,7 @@ where the host missed triggers."""
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -27,10 +28,12 @@ from ttbot.perception.rig import CameraRig
 from ttbot.physics.model import BallState
 from ttbot.physics.trajectory import Stop, fly
 from ttbot.services.capture import CaptureNode
+from ttbot.tools.cli import main
 
 pytest.importorskip("pypylon", reason="pypylon is not installed: make test installs it (the [pylon] extra)")
 
 NAMES = ("ca", "cb", "cc", "cd")
+SERIALS = ("0815-0000", "0815-0001", "0815-0002", "0815-0003")
 RATE_HZ = 30.0
 FLIGHT_HZ = 200.0
 
@@ -183,3 +186,36 @@ def test_a_capture_with_a_camera_missing_runs_on_the_others_and_says_which(cfg):
         node.close()
     assert health == "running" and "4242-0001" in reason
     assert counts["cameras_open"] == 3 and counts["sets_complete"] >= 5
+
+
+def overlay(tmp_path: Path, serials: tuple[str, ...], rate_hz: float = RATE_HZ) -> Path:
+    path = tmp_path / "pylon.toml"
+    path.write_text(
+        "".join(
+            f'[cameras.{n}]\nsource = "pylon"\nfps = {rate_hz}\n'
+            f'device = {{ serial = "{s}", pixel_format = "BGR8Packed" }}\n'
+            for n, s in zip(NAMES, serials, strict=True)
+        )
+    )
+    return path
+
+
+def test_cameras_list_shows_every_emulated_camera(capsys):
+    assert main(["cameras", "list"]) == 0
+    out = capsys.readouterr().out
+    assert all(f"0815-000{i}" in out for i in range(4)) and "BaslerCamEmu" in out
+
+
+def test_cameras_check_prints_rates_and_sets_and_exits_1_when_a_camera_is_missing(tmp_path, capsys):
+    assert main(["cameras", "check", "--frames", "20", "--config", str(overlay(tmp_path, SERIALS))]) == 0
+    out = capsys.readouterr().out
+    assert "ca (0815-0000): " in out and "sets: " in out and "complete" in out
+    missing = overlay(tmp_path, (*SERIALS[:3], "4242-0000"))
+    assert main(["cameras", "check", "--frames", "10", "--config", str(missing)]) == 1
+    assert "MISSING: camera cd: no pylon camera with serial '4242-0000'" in capsys.readouterr().out
+
+
+def test_the_bench_times_the_captures_own_work_on_sdk_frames(capsys):
+    assert main(["bench", "--case", "capture.pylon_tracked", "--runs", "3", "--budget", "0", "--json"]) == 0
+    case = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["cases"]["capture.pylon_tracked"]
+    assert case["runs"] >= 3 and case["median_s"] > 0 and case["figures"]["frames"] > 0
