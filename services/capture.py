@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
@@ -32,6 +33,7 @@ from ttbot.config import config_dir
 from ttbot.errors import DeviceError
 from ttbot.perception.camera import Camera
 from ttbot.perception.detect import BallDetector
+from ttbot.perception.playback import Playback
 from ttbot.perception.render import Renderer
 from ttbot.perception.rig import CameraRig
 from ttbot.perception.search import BallInView, LostSearch, PairOfFlight, PixelTrack
@@ -56,6 +58,7 @@ class CaptureNode(Node):
         if pylon and len(pylon) != len(names):
             raise DeviceError("capture: pylon cameras and other sources cannot be mixed in one capture process")
         self.rig = CameraRig({n: cfg.cameras[n] for n in names}, cfg.capture.rig) if pylon else None
+        self.playback = self._playback(cfg, names) if pylon and cfg.capture.rig.play_sim else None
         self.sources: dict[str, FrameSource] = {}
         for n in names if self.rig is None else ():
             cam_cfg = cfg.cameras[n]
@@ -68,6 +71,10 @@ class CaptureNode(Node):
         if not self.simulated and any(isinstance(s, SyntheticSource) for s in self.sources.values()):
             raise DeviceError("capture: rendered ('sim') and live cameras cannot be mixed in one capture process")
         self.tick_period_s = None if self.simulated else 1.0 / max(cfg.cameras[n].fps for n in names)
+        if self.rig is not None:
+            self.tick_period_s = self.rig.step_period_s
+        if self.playback is not None:
+            self.latest_only = frozenset()  # sim.truth is the ball's state here, not a trigger: none is skipped
         self.min_cameras = cfg.capture.min_cameras
         self.detector = BallDetector(cfg.perception.detector)
         self.pixels = {n: PixelTrack() for n in names}
@@ -87,14 +94,37 @@ class CaptureNode(Node):
         self.pair = PairOfFlight(tuple(names), cfg.capture.incoming_cameras, cfg.capture.return_cameras)
         self.check = MeaningCheck(cfg.limits)
         self.render_cpu_s = 0.0  # CPU of the synthetic cameras' rendering [s]
+        self._now = 0.0  # the trigger's time the playback draws the ball at [s]
 
     latest_only = frozenset({"sim.truth"})
 
+    def _playback(self, cfg: Config, names: list[str]) -> Playback:
+        """The emulator's playback of the stub: each camera's image folder and renderer."""
+        missing = [n for n in names if not cfg.cameras[n].device.image_folder]
+        if missing:
+            raise DeviceError(f"capture.rig.play_sim: cameras {', '.join(missing)} have no device.image_folder")
+        renderers = {
+            n: Renderer(self.cameras[n], cfg.sim.render, cfg.physics.ball.radius_m, cfg.cameras[n].exposure_s)
+            for n in names
+        }
+        playback = Playback(renderers, {n: Path(cfg.cameras[n].device.image_folder) for n in names})
+
+        def render(name: str, frame_index: int) -> None:
+            rendering = time.thread_time()
+            playback.render(name, frame_index, self._now, OUT_OF_SIGHT_M)
+            self.render_cpu_s += time.thread_time() - rendering
+
+        self.rig.before_trigger(render)
+        return playback
+
     def inputs(self) -> tuple[str, ...]:
-        return ("sim.truth",) if self.simulated else ()
+        return ("sim.truth",) if self.simulated or self.playback is not None else ()
 
     def on_message(self, msg: Message, now: float) -> list[Message]:
         if not isinstance(msg, SimTruth):
+            return []
+        if self.playback is not None:  # the emulated cameras show it at their next trigger
+            self.playback.show(msg.t, np.array(msg.p) if msg.ball_id else OUT_OF_SIGHT_M, np.array(msg.v))
             return []
         if not self._searching():
             return []  # the stand-in renders only frames the detector reads
@@ -153,6 +183,7 @@ class CaptureNode(Node):
 
     def _on_trigger(self, now: float) -> list[Message]:
         """One trigger period of the rig: the newest set with enough cameras is observed."""
+        self._now = now
         complete, incomplete = self.rig.step(now)
         usable = complete + [s for s in incomplete if len(s.frames) >= self.min_cameras]
         if not usable:

@@ -22,6 +22,7 @@ import zmq
 
 from ttbot.arm.servo_link import IN_PROCESS
 from ttbot.bus.messages import Heartbeat, SimEvent
+from ttbot.config import config_dir
 from ttbot.errors import TtbotError
 from ttbot.record import figures
 from ttbot.record.session import RecordingError, SessionReader, session_files
@@ -37,6 +38,7 @@ from ttbot.tools.supervisor import Supervisor
 
 START_TIMEOUT_S = 60.0
 PROGRESS_EVERY = 50  # returns: a long rally says how far it got
+EMULATED = ("ca", "cb", "cc", "cd")  # the cameras --cameras pylon puts on pylon's emulated ones
 STAND_INS = ("sim", "drives")  # processes that stand in for the world and the drives (plus the rendering)
 BEHIND_WARN = 0.01  # skipped frames or stale arm states beyond this share: the host is too slow for the clock
 
@@ -52,6 +54,13 @@ def register(sub, common: argparse.ArgumentParser) -> dict:
         default=None,
         help="simulated seconds per wall second, at most 1: below 1 the whole simulation runs that much "
         "slower, for a host too slow to run it in real time (default: clock.scale, 1)",
+    )
+    p.add_argument(
+        "--cameras",
+        choices=["rendered", "pylon"],
+        default="rendered",
+        help="rendered: the stub's cameras drawn in the capture (default); pylon: four of pylon's emulated "
+        "cameras show the stub's ball through the SDK (config/scenarios/emulated-cameras.toml)",
     )
     p.add_argument("--json", action="store_true", help="one JSON object on the last line")
     p.add_argument("--out", default=None, help="folder for the recording, logs and plot (default data_dir/sessions)")
@@ -91,6 +100,11 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
     ]
     if args.time_scale is not None:
         extra.append(f"clock.scale={args.time_scale!r}")
+    if args.cameras == "pylon":
+        os.environ.setdefault("PYLON_CAMEMU", str(len(EMULATED)))  # read when pylon loads, in the capture process
+        args.config = [str(config_dir() / "scenarios" / "emulated-cameras.toml"), *args.config]
+        frames = out_dir / f"sim-{stamp}-frames"
+        extra += [f'cameras.{n}.device.image_folder="{frames / n}"' for n in EMULATED]
     if not args.keep_memory:  # a session learns from nothing unless told: its outcome does not depend on earlier runs
         extra.append(f'paths.data_dir="{out_dir / f"sim-{stamp}-data"}"')
     cfg = load_config(overlays(args), [*args.set, *extra])

@@ -43,6 +43,11 @@ class RigConfig:
     """How the capture runs its machine-vision cameras (the [capture.rig] table)."""
 
     set_timeout_s: float = param(0.04, gt=0.0, le=1.0)  # a trigger's set waits this long for its frames [s]
+    # the emulator only: its cameras show the physics stub's ball (app/perception/playback.py)
+    play_sim: bool = False
+    # steps per trigger period: frames come out this much sooner after they arrive (the software
+    # trigger goes out at every polls_per_trigger-th step)
+    polls_per_trigger: int = param(1, ge=1, le=10)
     tolerance_share: float = param(0.4, gt=0.0, lt=0.5)  # frames of one set lie within this share of a period
     reopen_period_s: float = param(0.5, gt=0.0, le=60.0)  # a removed or missing camera is tried again this often [s]
     removal_check_s: float = param(0.05, gt=0.0, le=1.0)  # each camera is asked this often whether it was removed [s]
@@ -89,6 +94,8 @@ class CameraRig:
         self.counts: Counter[str] = Counter()
         self.next_trigger = 0
         self._sent_at: dict[int, float] = {}  # trigger id -> its send time [s], the latest SENT_KEPT
+        self._before: Callable[[str, int], None] | None = None
+        self.steps = 0
 
     def start(self, now: float) -> list[str]:
         """Open every camera; the problems of those that would not open (they are tried again)."""
@@ -110,6 +117,16 @@ class CameraRig:
         self.sets.set_present(name, True)
         return True
 
+    def triggered(self, name: str) -> int:
+        """Triggers camera `name` took since it was opened: the index of the frame its next one makes."""
+        m = self.members[name]
+        return m.first_sent + len(m.sent)
+
+    def before_trigger(self, render: Callable[[str, int], None]) -> None:
+        """Call render(camera, frame index) for every open camera before the next trigger (the
+        emulator's playback of the physics stub)."""
+        self._before = render
+
     @property
     def open_cameras(self) -> list[str]:
         return [n for n, m in self.members.items() if m.camera.is_open]
@@ -118,12 +135,18 @@ class CameraRig:
         """Cameras not open, with why."""
         return {n: m.problem for n, m in self.members.items() if not m.camera.is_open}
 
+    @property
+    def step_period_s(self) -> float:
+        """How often `step` is due [s]."""
+        return self.period_s / self.cfg.polls_per_trigger
+
     def step(self, now: float) -> tuple[list[FrameSet], list[FrameSet]]:
-        """One trigger period at host time now [s]: (complete sets, incomplete sets past the timeout).
+        """One step at host time now [s]: (complete sets, incomplete sets past the timeout).
         The trigger goes out first, at the period's start: a camera is ready for it once the frame
         of the last one is out (the emulator: 12 ms after its trigger), and `now` is its time."""
-        if self.software:
+        if self.software and self.steps % self.cfg.polls_per_trigger == 0:
             self._trigger(now)
+        self.steps += 1
         complete: list[FrameSet] = []
         for name, m in self.members.items():
             if not m.camera.is_open:
@@ -194,6 +217,8 @@ class CameraRig:
         for name, m in self.members.items():
             if not m.camera.is_open:
                 continue
+            if self._before is not None:
+                self._before(name, self.triggered(name))
             if m.camera.trigger():
                 if len(m.sent) == m.sent.maxlen:
                     m.first_sent += 1

@@ -11,6 +11,8 @@ where the host missed triggers."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -219,3 +221,16 @@ def test_the_bench_times_the_captures_own_work_on_sdk_frames(capsys):
     assert main(["bench", "--case", "capture.pylon_tracked", "--runs", "3", "--budget", "0", "--json"]) == 0
     case = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["cases"]["capture.pylon_tracked"]
     assert case["runs"] >= 3 and case["median_s"] > 0 and case["figures"]["frames"] > 0
+
+
+def test_the_whole_robot_plays_through_the_emulated_cameras(tmp_path):
+    """`ttbot sim --cameras pylon`: the stub's ball rendered into the emulator's image files before
+    each trigger, grabbed through the SDK by the real capture process, and returned."""
+    run = subprocess.run(
+        [sys.executable, "-m", "ttbot.tools.cli", "sim", "--cameras", "pylon", "--rallies", "1", "--max-rally", "2",
+         "--json", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    summary = json.loads(run.stdout.strip().splitlines()[-1])
+    assert summary["returned"] >= 1, summary
