@@ -1,7 +1,8 @@
 """The configuration's root: the tables every domain owns, composed and cross-checked.
 
 Three roots a user sees at a glance: the robot's tables (mode, frames, physics, cameras,
-perception, tracker, arm, can, safety, strategy, bus, limits, paths, fsm, capture, recorder),
+calibration, perception, tracker, arm, can, safety, strategy, bus, limits, paths, fsm, capture,
+recorder),
 [sim] (the physics stub, its world, opponent and rendering, and the experiment harness) and
 [viewer] (the Foxglove views); [clock] is the time every process reads. Each domain's dataclass
 holds its keys, their defaults and one comment each; config/default.toml holds what a user sets
@@ -28,6 +29,7 @@ from ttbot.errors import ConfigError, Described, SchemaError
 from ttbot.frames import FramesConfig
 from ttbot.fsm.machine import FsmConfig
 from ttbot.paths import PathsConfig
+from ttbot.perception.calibration_config import CalibrationConfig
 from ttbot.perception.camera import CameraConfig
 from ttbot.perception.config import CaptureConfig, PerceptionConfig
 from ttbot.physics.model import PhysicsParams
@@ -64,6 +66,7 @@ class Config:
     physics: PhysicsParams = field(default_factory=PhysicsParams)
     hitting: HittingConfig = field(default_factory=HittingConfig)
     cameras: dict[str, CameraConfig]
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     arm: ArmConfig
