@@ -70,12 +70,12 @@ def run_check(args: argparse.Namespace, cfg: Config) -> int:
     complete = incomplete = 0
     start = due = time.monotonic()
     try:
-        for _ in range(args.frames + SET_TIMEOUT_PERIODS):
+        for _ in range((args.frames + SET_TIMEOUT_PERIODS) * cfg.capture.rig.polls_per_trigger):
             done, expired = rig.step(time.monotonic())
             complete += len(done)
             incomplete += len(expired)
             spreads += [spread_ms(s) for s in done]
-            due = max(due + rig.period_s, time.monotonic())  # a slot a slow step ran over is skipped
+            due = max(due + rig.step_period_s, time.monotonic())  # a slot a slow step ran over is skipped
             time.sleep(max(0.0, due - time.monotonic()))
         counts = rig.counters()
         delays = {n: m.receipt for n, m in rig.members.items()}
