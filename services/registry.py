@@ -22,24 +22,25 @@ SERVICES: dict[str, tuple[str, str]] = {
     "recorder": ("ttbot.services.recorder", "RecorderNode"),
     "drives": ("ttbot.services.drives", "DrivesNode"),
 }
-# scheduling priority (nice) of each process. The plan path (fsm and strategy engine) first: on two
-# loaded cores a refined plan's answer waited for the CPU (p50 11 ms, at most 26 ms, for a 4.6 ms
-# plan) and 0-2 a 20-rally run came inside the stroke's freeze, played with the first plan's racket
-# (15-30 cm); at -5: p50 9 ms, at most 21 ms, none late (docs/notes/realtime-runs.md). Below 0 needs the
-# privilege (systemd's Nice=, root); without it they run at 0. The recorder yields the CPU to all.
+# scheduling priority (nice) of each process. The plan path (fsm and strategy engine) first: at nice
+# 0 on two loaded cores a refined plan's answer (4.6 ms of work) waits for the CPU, p50 11 ms and up
+# to 26 ms, late enough now and then to reach the stroke's freeze, so the stroke plays the first
+# plan's racket (15-30 cm off); at -5 it takes p50 9 ms, at most 21 ms, and none is late
+# (docs/notes/realtime-runs.md). Below 0 needs the privilege (systemd's Nice=, root); without it
+# they run at 0. The recorder yields the CPU to all.
 NICE = {"sim": 0, "drives": 0, "arm": 0, "capture": 0, "tracker": 0, "fsm": -5, "strategy": -5, "recorder": 10}
-# SCHED_FIFO priorities, as the systemd drop-ins give them: the servo loop only. Putting the whole
-# frame-to-setpoint path there (capture, tracker, fsm at 40) starved the strategy engine on two
-# cores: plans came late and 20 rallies returned 70.6 % instead of 97 %.
+# SCHED_FIFO priorities, as the systemd drop-ins give them: the servo loop only. The whole
+# frame-to-setpoint path there (capture, tracker, fsm at 40) starves the strategy engine on two
+# cores: plans come late, and the returns fall from 97 % to 70.6 %.
 REALTIME = {"arm": 50, "drives": 50}
 
 
 def realtime(drives_in_arm_process: bool) -> dict[str, int]:
     """The SCHED_FIFO priorities to ask for: none while simulated drives share the arm's process
-    (the "virtual" bus): at the servo's priority their heartbeat thread was held past the 250 ms
-    heartbeat timeout, which stops the arm (4 of 11 `ttbot sim` runs on a 2-core VM that permits
-    SCHED_FIFO, 0 of 7 without). Real drives, and the simulated ones in their own process, keep
-    their own time: the servo (and the drives' process) run at real-time priority."""
+    (the "virtual" bus): at the servo's priority their heartbeat thread is held past the 250 ms
+    heartbeat timeout, which stops the arm (in about one `ttbot sim` run in three on a 2-core host
+    that permits SCHED_FIFO, and not without it). Real drives, and the simulated ones in their own
+    process, keep their own time: the servo (and the drives' process) run at real-time priority."""
     return {} if drives_in_arm_process else REALTIME
 
 

@@ -1,12 +1,12 @@
 """A Linux timerfd for the service loop: the poller wakes once, at a timer's due time.
 
-zmq polls in whole milliseconds, so a timer due in 3.7 ms was a poll of 3 ms and then a sleep of
+zmq polls in whole milliseconds, so a timer due in 3.7 ms is a poll of 3 ms and then a sleep of
 0.7 ms: two wake-ups per tick, and a wake-up costs 40-80 us of CPU on the 2-core host
-(docs/notes/realtime-runs.md; the sleep alone was 13 % of the servo process's samples). A timerfd armed at
+(docs/notes/realtime-runs.md; the sleep alone is 13 % of the servo process's samples). A timerfd armed at
 the due time on CLOCK_MONOTONIC (`time.monotonic`'s clock) is readable then, to the microsecond,
 and the poller watches it beside the sockets. Written here with ctypes because `os.timerfd_create`
 comes only with Python 3.13; where libc has no timerfd (not Linux) `open_timer` returns None and
-the loop polls and sleeps as before.
+the loop polls in whole milliseconds and sleeps the rest.
 """
 
 from __future__ import annotations

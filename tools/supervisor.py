@@ -16,20 +16,14 @@ threads of its own before it forks (the BLAS and OpenCV worker pools that their 
 handle fork themselves), and it clears its signal handlers in the child. It forks twice, and
 the supervisor is the children's subreaper (PR_SET_CHILD_SUBREAPER), so each service is the
 supervisor's own child, waited for and signalled like one started by exec; its process name
-(`ps -o comm`, top) is ttbot-NAME. Where any of this
-is unavailable (no prctl, the zygote fails), the supervisor execs each child as before.
+(`ps -o comm`, top) is ttbot-NAME. Where any of this is unavailable (no prctl, the zygote
+fails), the supervisor execs each child.
 
-Measured on the 2-core VM (`ttbot up --sim`, drill scenario, shared host, timing lock): before,
-a kill -9 took 2.5-8.5 s to the process's next heartbeat and 8-11 s until `ttbot status` was
-healthy (the 1 s back-off, then ~1-3 s of imports on the loaded host, then the heartbeat
-period), one status call 3.6-5.4 s (imports of the whole config schema, then 1.25 s of
-listening). Now: every service answers `running` 0.23-0.55 s after the kill (arm 0.33, drives
-0.23, capture 0.43, tracker 0.23, strategy 0.36, fsm 0.37, recorder 0.55), the next return comes
-0.3-1.45 s after it, and `ttbot status` takes 0.55-0.85 s of wall time (its reply itself takes
-milliseconds; the rest is the interpreter and pyzmq). The physics stub needs 10.7 s: building
-its pool of reachable serves (services/sim.py) is its start-up. Again with the host idle, after
-`ttbot status` stopped importing the arm model and the viewer: `running` 0.20-0.33 s after the
-kill, the next return 0.86-1.91 s after it, `ttbot status` 0.37-0.47 s.
+What the fork server saves, on the 2-core host (`ttbot up --sim`): started by exec, a killed
+service's next heartbeat comes 2.5-8.5 s after the kill -9 (the 1 s back-off, 1-3 s of imports
+on a loaded host, then the heartbeat period); forked from the zygote, it answers `running`
+0.2-0.55 s after the kill, and the next return comes 0.3-1.9 s after it. The physics stub's start-up
+takes about 10 s all the same: it builds its pool of reachable serves (services/sim.py).
 """
 
 from __future__ import annotations

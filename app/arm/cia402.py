@@ -4,7 +4,7 @@ CiA 402 fixes the index of every object, not its name: each vendor's EDS names t
 way ("Position actual value", "Position Actual Value 1", ...). The servo link and the simulated
 drives address everything by the indices of the objects below. Required objects stop bring-up
 when a drive's EDS lacks them; optional ones are written when present and skipped (logged) when
-not.
+not (app/arm/servo_link.py says which are which).
 
 Units (the drive's, converted at the edge in app/arm/units.py): positions in encoder counts,
 velocities in counts per second (0x606C, as 0x60A9 "SI unit velocity" = inc/s on the drives
@@ -24,9 +24,6 @@ class Obj:
     index: int
     subindex: int
     name: str  # ours, for messages: the EDS's own name may differ
-    dtype: str  # CiA 301 data type
-    required: bool
-    unit: str = ""
 
     def __str__(self) -> str:
         sub = f"sub{self.subindex}" if self.subindex else ""
@@ -34,31 +31,31 @@ class Obj:
 
 
 # CiA 301 communication objects
-DEVICE_TYPE = Obj(0x1000, 0, "device type", "UNSIGNED32", True)
-ERROR_HISTORY = Obj(0x1003, 0, "pre-defined error field", "UNSIGNED8", False)
-CONSUMER_HEARTBEAT = Obj(0x1016, 1, "consumer heartbeat time", "UNSIGNED32", False, "(node id << 16) | ms")
-PRODUCER_HEARTBEAT = Obj(0x1017, 0, "producer heartbeat time", "UNSIGNED16", True, "ms")
-VENDOR_ID = Obj(0x1018, 1, "vendor id", "UNSIGNED32", True)
-PRODUCT_CODE = Obj(0x1018, 2, "product code", "UNSIGNED32", False)
-REVISION = Obj(0x1018, 3, "revision number", "UNSIGNED32", False)
-SERIAL = Obj(0x1018, 4, "serial number", "UNSIGNED32", False)
+DEVICE_TYPE = Obj(0x1000, 0, "device type")
+ERROR_HISTORY = Obj(0x1003, 0, "pre-defined error field")  # sub 0: how many; sub 1...: the errors, newest first
+CONSUMER_HEARTBEAT = Obj(0x1016, 1, "consumer heartbeat time")  # [(node id << 16) | ms]
+PRODUCER_HEARTBEAT = Obj(0x1017, 0, "producer heartbeat time")  # [ms]
+VENDOR_ID = Obj(0x1018, 1, "vendor id")
+PRODUCT_CODE = Obj(0x1018, 2, "product code")
+REVISION = Obj(0x1018, 3, "revision number")
+SERIAL = Obj(0x1018, 4, "serial number")
 # CiA 402 drive objects
-ERROR_CODE = Obj(0x603F, 0, "error code", "UNSIGNED16", False)
-CONTROLWORD = Obj(0x6040, 0, "controlword", "UNSIGNED16", True)
-STATUSWORD = Obj(0x6041, 0, "statusword", "UNSIGNED16", True)
-QUICK_STOP_OPTION = Obj(0x605A, 0, "quick stop option code", "INTEGER16", False)
-MODES_OF_OPERATION = Obj(0x6060, 0, "modes of operation", "INTEGER8", True)
-MODES_DISPLAY = Obj(0x6061, 0, "modes of operation display", "INTEGER8", True)
-POSITION_ACTUAL = Obj(0x6064, 0, "position actual value", "INTEGER32", True, "counts")
-VELOCITY_ACTUAL = Obj(0x606C, 0, "velocity actual value", "INTEGER32", True, "counts/s")
-TARGET_POSITION = Obj(0x607A, 0, "target position", "INTEGER32", True, "counts")
-POSITION_LIMIT_MIN = Obj(0x607D, 1, "min software position limit", "INTEGER32", True, "counts")
-POSITION_LIMIT_MAX = Obj(0x607D, 2, "max software position limit", "INTEGER32", True, "counts")
-MAX_MOTOR_SPEED = Obj(0x6080, 0, "max motor speed", "UNSIGNED32", False, "rpm")
-QUICK_STOP_DECELERATION = Obj(0x6085, 0, "quick stop deceleration", "UNSIGNED32", False, "counts/s^2")
-INTERPOLATION_PERIOD_VALUE = Obj(0x60C2, 1, "interpolation time period value", "UNSIGNED8", False, "10^index s")
-INTERPOLATION_PERIOD_INDEX = Obj(0x60C2, 2, "interpolation time index", "INTEGER8", False)
-SUPPORTED_DRIVE_MODES = Obj(0x6502, 0, "supported drive modes", "UNSIGNED32", False)
+ERROR_CODE = Obj(0x603F, 0, "error code")
+CONTROLWORD = Obj(0x6040, 0, "controlword")
+STATUSWORD = Obj(0x6041, 0, "statusword")
+QUICK_STOP_OPTION = Obj(0x605A, 0, "quick stop option code")
+MODES_OF_OPERATION = Obj(0x6060, 0, "modes of operation")
+MODES_DISPLAY = Obj(0x6061, 0, "modes of operation display")
+POSITION_ACTUAL = Obj(0x6064, 0, "position actual value")  # [counts]
+VELOCITY_ACTUAL = Obj(0x606C, 0, "velocity actual value")  # [counts/s], or motor rpm (can.velocity_unit)
+TARGET_POSITION = Obj(0x607A, 0, "target position")  # [counts]
+POSITION_LIMIT_MIN = Obj(0x607D, 1, "min software position limit")  # [counts]
+POSITION_LIMIT_MAX = Obj(0x607D, 2, "max software position limit")  # [counts]
+MAX_MOTOR_SPEED = Obj(0x6080, 0, "max motor speed")  # [rpm]
+QUICK_STOP_DECELERATION = Obj(0x6085, 0, "quick stop deceleration")  # [counts/s^2]
+INTERPOLATION_PERIOD_VALUE = Obj(0x60C2, 1, "interpolation time period value")  # [10^index s]
+INTERPOLATION_PERIOD_INDEX = Obj(0x60C2, 2, "interpolation time index")
+SUPPORTED_DRIVE_MODES = Obj(0x6502, 0, "supported drive modes")
 
 DRIVE_PROFILE = 402  # device type 0x1000, low 16 bits: the device profile number
 CSP_MODE = 8  # cyclic synchronous position (0x6060 / 0x6061)

@@ -47,9 +47,10 @@ class NodeReport:
         return self.device_type is not None and self.device_type & 0xFFFF == cia402.DRIVE_PROFILE
 
 
-def _upload(node: canopen.RemoteNode, index: int, subindex: int, fmt: str) -> int | None:
+def _upload(node: canopen.RemoteNode, obj: cia402.Obj, fmt: str, subindex: int | None = None) -> int | None:
+    """obj (or another sub-index of its index) by raw SDO, unpacked by fmt; None if refused."""
     try:
-        data = node.sdo.upload(index, subindex)
+        data = node.sdo.upload(obj.index, obj.subindex if subindex is None else subindex)
     except (canopen.SdoAbortedError, canopen.SdoCommunicationError):
         return None
     size = struct.calcsize(fmt)
@@ -63,17 +64,18 @@ def read_node(network: canopen.Network, node_id: int) -> NodeReport:
     node.sdo.RESPONSE_TIMEOUT = 0.3
     node.sdo.MAX_RETRIES = 0
     r = NodeReport(node_id)
-    r.device_type = _upload(node, 0x1000, 0, "<I")
-    r.vendor_id, r.product_code = _upload(node, 0x1018, 1, "<I"), _upload(node, 0x1018, 2, "<I")
-    r.revision, r.serial = _upload(node, 0x1018, 3, "<I"), _upload(node, 0x1018, 4, "<I")
-    statusword = _upload(node, 0x6041, 0, "<H")
+    r.device_type = _upload(node, cia402.DEVICE_TYPE, "<I")
+    r.vendor_id, r.product_code = _upload(node, cia402.VENDOR_ID, "<I"), _upload(node, cia402.PRODUCT_CODE, "<I")
+    r.revision, r.serial = _upload(node, cia402.REVISION, "<I"), _upload(node, cia402.SERIAL, "<I")
+    statusword = _upload(node, cia402.STATUSWORD, "<H")
     r.state = cia402.state_of(statusword) if statusword is not None else ""
-    supported = _upload(node, 0x6502, 0, "<I")
+    supported = _upload(node, cia402.SUPPORTED_DRIVE_MODES, "<I")
     if supported is not None:
         r.modes = [name for bit, name in MODE_NAMES.items() if supported & (1 << (bit - 1))]
-    r.mode_display = _upload(node, 0x6061, 0, "<b")
-    count = _upload(node, 0x1003, 0, "<B") or 0
-    r.errors = [e for k in range(1, min(count, 16) + 1) if (e := _upload(node, 0x1003, k, "<I")) is not None]
+    r.mode_display = _upload(node, cia402.MODES_DISPLAY, "<b")
+    count = _upload(node, cia402.ERROR_HISTORY, "<B") or 0
+    history = (_upload(node, cia402.ERROR_HISTORY, "<I", k) for k in range(1, min(count, 16) + 1))
+    r.errors = [e for e in history if e is not None]
     del network[node_id]
     return r
 

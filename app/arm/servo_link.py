@@ -80,7 +80,7 @@ class CanConfig:
     master_timeout_ms: int = param(100, ge=1, le=10_000)  # the drives quick-stop when the master is unheard this long
     cycle_deadline_s: float = param(0.05, gt=0.0, le=1.0)  # a servo cycle later than this after the last stops the arm
     boot_timeout_s: float = param(20.0, gt=0.0, le=600.0)  # bring-up waits this long for the drives to answer
-    # per drive, to OPERATION ENABLED (a few SYNCs normally; 0.5 s once ran out on a busy 2-core host)
+    # per drive, to OPERATION ENABLED: a few SYNCs, but 0.5 s can run out on a busy 2-core host
     bringup_timeout_s: float = param(2.0, gt=0.0)
     simulated: bool  # the drives are the simulated ones (in this process on "virtual", else `ttbot service drives`)
     drive_lag_s: float = param(0.004, gt=0.0, le=1.0)  # simulated drives' position-loop lag
@@ -214,12 +214,12 @@ class ServoLink:
         joint, layout = self._tx_index[can_id]
         values = layout.unpack(bytes(data))
         for (index, _), v in zip(layout.objects, values, strict=False):
-            if index == 0x6041:
+            if index == cia402.STATUSWORD.index:
                 self.statusword[joint] = v
-            elif index == 0x6064:
+            elif index == cia402.POSITION_ACTUAL.index:
                 self.position[joint] = v
                 self.stamp[joint] = timestamp
-            elif index == 0x606C:
+            elif index == cia402.VELOCITY_ACTUAL.index:
                 self.velocity[joint] = v
 
     # -- bring-up ----------------------------------------------------------------------------
@@ -277,15 +277,15 @@ class ServoLink:
         device_type = node.sdo[cia402.DEVICE_TYPE.index].raw
         if device_type & 0xFFFF != cia402.DRIVE_PROFILE:
             raise DeviceError(f"{where}: device type 0x{device_type:08X} is not a CiA 402 drive (profile 402)")
-        vendor = node.sdo[0x1018][1].raw
+        vendor = node.sdo[cia402.VENDOR_ID.index][cia402.VENDOR_ID.subindex].raw
         if self.cfg.vendor_id and vendor != self.cfg.vendor_id:
             raise DeviceError(f"{where}: vendor id 0x{vendor:08X}, the config expects 0x{self.cfg.vendor_id:08X}")
         if self.cfg.product_code:
-            product = node.sdo[0x1018][2].raw
+            product = node.sdo[cia402.PRODUCT_CODE.index][cia402.PRODUCT_CODE.subindex].raw
             if product != self.cfg.product_code:
                 raise DeviceError(f"{where}: product code 0x{product:08X}, expected 0x{self.cfg.product_code:08X}")
         if has(node, cia402.SUPPORTED_DRIVE_MODES):
-            modes = node.sdo[0x6502].raw
+            modes = node.sdo[cia402.SUPPORTED_DRIVE_MODES.index].raw
             if not modes & cia402.CSP_SUPPORTED_BIT:
                 raise DeviceError(f"{where}: supported drive modes 0x{modes:08X} lack cyclic synchronous position")
         else:
@@ -363,9 +363,12 @@ class ServoLink:
 
     def _wait_mode(self, node: canopen.RemoteNode) -> None:
         deadline = time.monotonic() + self.cfg.bringup_timeout_s
-        while (mode := node.sdo[0x6061].raw) != cia402.CSP_MODE:
+        display = cia402.MODES_DISPLAY.index
+        while (mode := node.sdo[display].raw) != cia402.CSP_MODE:
             if time.monotonic() > deadline:
-                raise DeviceError(f"node {node.id}: the mode display 0x6061 shows {mode}, not csp ({cia402.CSP_MODE})")
+                raise DeviceError(
+                    f"node {node.id}: the mode display 0x{display:04X} shows {mode}, not csp ({cia402.CSP_MODE})"
+                )
             time.sleep(0.01)
 
     def _enable_all(self) -> None:
@@ -531,7 +534,11 @@ class ServoLink:
 
 def _rx_values(layout: PdoLayout, controlword: int, target: int) -> list[int]:
     """What the RPDO carries: a fixed mapping may hold more than controlword and target."""
-    known = {0x6040: controlword, 0x607A: target, 0x6060: cia402.CSP_MODE}
+    known = {
+        cia402.CONTROLWORD.index: controlword,
+        cia402.TARGET_POSITION.index: target,
+        cia402.MODES_OF_OPERATION.index: cia402.CSP_MODE,
+    }
     return [known.get(index, 0) for index, _ in layout.objects]
 
 

@@ -107,35 +107,37 @@ class SimulatedDrive:
         if state != self.state:
             self.history.append((self.syncs, state))
         self.state = state
-        self.put(0x6041, 0, cia402.STATUSWORD_OF[state])
+        self.put(cia402.STATUSWORD.index, cia402.STATUSWORD.subindex, cia402.STATUSWORD_OF[state])
 
     def fault_now(self, code: int, emcy: bool = True) -> None:
         self.enter("FAULT")
-        self.put(0x603F, 0, code)
-        if self.has(0x1003, 1):
-            self.put(0x1003, 1, code)
-            self.put(0x1003, 0, 1)
+        self.put(cia402.ERROR_CODE.index, cia402.ERROR_CODE.subindex, code)
+        history = cia402.ERROR_HISTORY.index
+        if self.has(history, 1):  # the newest error at sub 1, how many at sub 0
+            self.put(history, 1, code)
+            self.put(history, cia402.ERROR_HISTORY.subindex, 1)
         if emcy:
             self.node.emcy.send(code, register=0x01)
 
     def step(self, dt_s: float, lag_s: float) -> None:
         """The motor over dt_s [s]: CSP tracking, quick-stop ramp, or standstill."""
-        if self.state == "OPERATION ENABLED" and self.get(0x6060) == cia402.CSP_MODE:
+        mode, speed, decel = cia402.MODES_OF_OPERATION, cia402.MAX_MOTOR_SPEED, cia402.QUICK_STOP_DECELERATION
+        if self.state == "OPERATION ENABLED" and self.get(mode.index, mode.subindex) == cia402.CSP_MODE:
             target = self.position if self.target is None else self.target
-            rpm = self.get(0x6080) if self.has(0x6080) else 0
+            rpm = self.get(speed.index, speed.subindex) if self.has(speed.index, speed.subindex) else 0
             v_max = rpm_to_counts_per_s(rpm, self.counts_per_rev) if rpm else float("inf")
             # first-order lag towards the target, speed limited: the drive's position loop
             wanted = (target - self.position) / max(lag_s, dt_s)
             self.velocity = max(-v_max, min(v_max, wanted))
         elif self.state == "QUICK STOP ACTIVE" and self.velocity:
-            decel = self.get(0x6085) if self.has(0x6085) else 0
-            dv = (decel or DEFAULT_QUICK_STOP_DECELERATION) * dt_s
+            ramp = self.get(decel.index, decel.subindex) if self.has(decel.index, decel.subindex) else 0
+            dv = (ramp or DEFAULT_QUICK_STOP_DECELERATION) * dt_s
             self.velocity = 0.0 if abs(self.velocity) <= dv else self.velocity - dv * (1 if self.velocity > 0 else -1)
         else:
             self.velocity = 0.0
         self.position = round(self.position + self.velocity * dt_s)
-        self.put(0x6064, 0, self.position)
-        self.put(0x606C, 0, self.velocity_value())
+        self.put(cia402.POSITION_ACTUAL.index, cia402.POSITION_ACTUAL.subindex, self.position)
+        self.put(cia402.VELOCITY_ACTUAL.index, cia402.VELOCITY_ACTUAL.subindex, self.velocity_value())
 
     def velocity_value(self) -> int:
         """0x606C in the drive's velocity unit."""
@@ -143,11 +145,11 @@ class SimulatedDrive:
 
     def value(self, index: int, subindex: int) -> int:
         """What a TPDO carries for an object."""
-        if index == 0x6041:
+        if index == cia402.STATUSWORD.index:
             return cia402.STATUSWORD_OF[self.state]
-        if index == 0x6064:
+        if index == cia402.POSITION_ACTUAL.index:
             return self.position
-        if index == 0x606C:
+        if index == cia402.VELOCITY_ACTUAL.index:
             return self.velocity_value()
         return self.get(index, subindex)
 
@@ -180,8 +182,8 @@ class DriveBank:
             network.add_node(node)
             drive = SimulatedDrive(node, position, counts_per_rev, cfg.velocity_unit == "rpm")
             node.add_write_callback(lambda index, subindex, od, data, d=drive: self._on_write(d, index, subindex, data))
-            drive.put(0x6041, 0, cia402.STATUSWORD_OF[drive.state])
-            drive.put(0x6064, 0, position)
+            drive.put(cia402.STATUSWORD.index, cia402.STATUSWORD.subindex, cia402.STATUSWORD_OF[drive.state])
+            drive.put(cia402.POSITION_ACTUAL.index, cia402.POSITION_ACTUAL.subindex, position)
             node.nmt.state = "PRE-OPERATIONAL"
             self.drives.append(drive)
         for d in self.drives:  # CiA 301: a node that has initialised says so, then waits in PRE-OPERATIONAL
@@ -196,14 +198,18 @@ class DriveBank:
 
     def _on_write(self, drive: SimulatedDrive, index: int, subindex: int, data: bytes) -> None:
         with self._lock:
-            if index == 0x6040:
+            if index == cia402.CONTROLWORD.index:
                 drive.command(int.from_bytes(data[:2], "little"))
-            elif index == 0x6060:
+            elif index == cia402.MODES_OF_OPERATION.index:
                 mode = int.from_bytes(data[:1], "little", signed=True)
-                supported = drive.get(0x6502) if drive.has(0x6502) else 1 << (cia402.CSP_MODE - 1)
+                modes = cia402.SUPPORTED_DRIVE_MODES
+                if drive.has(modes.index, modes.subindex):
+                    supported = drive.get(modes.index, modes.subindex)
+                else:
+                    supported = 1 << (cia402.CSP_MODE - 1)
                 if 0 < mode <= 32 and supported & (1 << (mode - 1)):
-                    drive.put(0x6061, 0, mode)
-            elif index == 0x1016 and subindex >= 1:
+                    drive.put(cia402.MODES_DISPLAY.index, cia402.MODES_DISPLAY.subindex, mode)
+            elif index == cia402.CONSUMER_HEARTBEAT.index and subindex >= 1:  # any entry (sub 0: how many)
                 self._master_ids.add((int.from_bytes(data[:4], "little") >> 16) & 0x7F)
                 for master in self._master_ids:
                     self.network.subscribe(0x700 + master, self._on_master_heartbeat)
@@ -248,9 +254,9 @@ class DriveBank:
             return
         with self._lock:
             for (index, _), v in zip(layout.objects, values, strict=True):
-                if index == 0x6040:
+                if index == cia402.CONTROLWORD.index:
                     drive.rx_controlword = v
-                elif index == 0x607A:
+                elif index == cia402.TARGET_POSITION.index:
                     drive.rx_target = v
 
     def _on_sync(self, can_id: int, data: bytes, timestamp: float) -> None:
@@ -303,11 +309,13 @@ class DriveBank:
         emcy = []
         with self._lock, batched(self.network.bus):
             for d in self.drives:
-                period_ms = d.get(0x1017)
+                period_ms = d.get(cia402.PRODUCER_HEARTBEAT.index, cia402.PRODUCER_HEARTBEAT.subindex)
                 if period_ms and not d.silent and now_s >= d.beat_due:
                     d.beat_due = max(d.beat_due + period_ms / 1000.0, now_s - period_ms / 1000.0)
                     self._send(0x700 + d.node_id, bytes([NMT_CODES.get(d.node.nmt.state, 127)]))
-                consumer_ms = (d.get(0x1016, 1) & 0xFFFF) if d.has(0x1016, 1) else 0
+                consumer = cia402.CONSUMER_HEARTBEAT
+                watched = d.has(consumer.index, consumer.subindex)
+                consumer_ms = (d.get(consumer.index, consumer.subindex) & 0xFFFF) if watched else 0
                 if not consumer_ms or not d.master_seen or d.node.nmt.state != "OPERATIONAL":
                     continue
                 late = (now_s - d.master_seen) * 1000.0 * self.cfg.time_scale > consumer_ms

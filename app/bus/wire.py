@@ -9,9 +9,9 @@ Why msgspec: every message of every service passes here, and on two cores the pe
 cost is a large part of the budget. The body is decoded by msgspec (C) into a Struct generated
 from the message's dataclass (app/schema.py `wire_struct`): the types and `param(...)` bounds
 become msgspec constraints, checked while decoding, so one pass over the bytes does what
-msgpack.unpackb plus `build` did. Only a message that pass refuses goes the old way (msgpack,
-`build`), which names the reason and the first bad key as before. Encoding is msgspec's encoder
-on the message's fields, stamped without building a new message.
+msgpack.unpackb plus `build` do. Only a message that pass refuses is decoded again the checked
+way (`checked_decode`: msgpack, then `build`), which names the reason and the first bad key.
+Encoding is msgspec's encoder on the message's fields, stamped without building a new message.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from ttbot.schema import build, from_wire, wire_struct
 
 SCHEMA_VERSION = 1
 MAX_BODY_BYTES = 1 << 20  # larger bodies are dropped unread
-ENVELOPE = (("_v", Any, None), ("_topic", Any, None))  # compared as the old decoder did: == 1, == the topic
+ENVELOPE = (("_v", Any, None), ("_topic", Any, None))  # compared as checked_decode does: == 1, == the topic
 
 
 def _plain(value: Any) -> Any:
@@ -150,8 +150,8 @@ class Decoder:
         else:
             refused = None
         if msg is None:
-            # rare (a bad message): the checked way names the reason as it always did; should it
-            # accept what msgspec refused, the message is still dropped, with msgspec's reason
+            # rare (a bad message): the checked way names the reason; should it accept what
+            # msgspec refused, the message is still dropped, with msgspec's reason
             why = checked_decode(plan.cls, body)
             self._drop(*(why if isinstance(why, tuple) else ("invalid", f"{type(refused).__name__}: {refused}")))
             return None

@@ -80,7 +80,7 @@ def slowed_link(cfg, arm):
     """A link on a clock at a tenth of real time (app/clock.py), the drives in its process: what
     these tests assert is the tracking, not the host. A stall of the test's own loop longer than
     four servo periods is a jump of the trajectory to the limiter, which clamps it and cuts the
-    path's corner: at a quarter speed that happened in 2 of 3 runs with the host at load 9."""
+    path's corner: at a quarter speed that happens in most runs on a host at load 9."""
     # a long cycle deadline: these tests' own loops stall now and then on a busy host (the deadline has its tests)
     can_cfg = replace(
         cfg.can, channel=f"ttbot-test-{next(CHANNELS)}", simulated=True, interface="virtual", cycle_deadline_s=1.0

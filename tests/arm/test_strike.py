@@ -57,7 +57,7 @@ def test_a_change_mid_stroke_continues_the_paths_acceleration_so_an_unchanged_co
     t = np.linspace(0.25, 0.4, 16)
     assert same.at(0.25, 2) == pytest.approx(state[2])
     assert np.max(np.abs(same.segments[0].at(t) - first.segments[0].at(t))) < 1e-6
-    from_rest = plan_strike(arm, 0.25, state[0], state[1], 0.4, CENTRE, NORMAL, 1.5 * NORMAL)  # the old start
+    from_rest = plan_strike(arm, 0.25, state[0], state[1], 0.4, CENTRE, NORMAL, 1.5 * NORMAL)  # from zero acceleration
     step = from_rest.segments[0].at(t, 2) - first.segments[0].at(t, 2)
     assert np.max(np.abs(step)) > 1.0  # a step in acceleration, a different path
 

@@ -1,7 +1,8 @@
 """The fast decoder (msgspec into Structs generated from the dataclasses, app/schema.py
-`wire_struct`) against the checked way it replaced (msgpack, then app/schema.py `build`, then
-the meaning check): the same accept or drop, with the same reason and error, and the same
-message (values and types) when accepted; and the encoder's bytes are the old encoder's."""
+`wire_struct`) against the checked decoder (app/bus/wire.py `checked_decode`: msgpack, then
+app/schema.py `build`; then the meaning check): the same accept or drop, with the same reason and
+error, and the same message (values and types) when accepted; and the encoder's bytes are
+msgpack's packing of the message's plain fields with the envelope."""
 
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ SAMPLES = samples(T0)
 
 
 def reference(frames: list[bytes], now: float | None) -> Message | str:
-    """The decoder as it was: the checked way, then the meaning check; a drop as its error line."""
+    """The checked decoder: `checked_decode`, then the meaning check; a drop as its error line."""
     topic, body = frames
     got = checked_decode(TOPICS[topic.decode()], body)
     if isinstance(got, tuple):
@@ -45,10 +46,10 @@ def assert_same(frames: list[bytes], now: float | None = T0) -> Message | str:
     msg = dec.decode(frames, now)
     ref = reference(frames, now)
     if isinstance(ref, str):
-        assert msg is None, f"the old decoder dropped it ({ref}), the new one let in {msg}"
+        assert msg is None, f"the checked decoder dropped it ({ref}), the fast one let in {msg}"
         assert dec.last_error == ref and sum(dec.dropped.values()) == 1
     else:
-        assert msg is not None, f"the old decoder let it in, the new one dropped it: {dec.last_error}"
+        assert msg is not None, f"the checked decoder let it in, the fast one dropped it: {dec.last_error}"
         assert repr(msg) == repr(ref) and msg == ref  # repr too: 1 == 1.0, but a float field holds 1.0
         assert encode(msg) == encode(ref)  # the same fields in the same order: re-sent the same
         assert dec.decoded == 1
@@ -56,7 +57,7 @@ def assert_same(frames: list[bytes], now: float | None = T0) -> Message | str:
 
 
 @pytest.mark.parametrize("topic", sorted(TOPICS))
-def test_the_fuzz_generators_bodies_get_the_old_decoders_decisions(topic):
+def test_the_fuzz_generators_bodies_get_the_checked_decoders_decisions(topic):
     """The bodies the 10^5-message fuzz of the services feeds them (extreme, wrong-typed,
     missing and unknown keys, huge lists, cut and flipped bytes), 2000 per topic."""
     mutator = Mutator(np.random.default_rng(sum(map(ord, topic))), T0)
@@ -104,7 +105,7 @@ plain_values = st.one_of(
 
 @settings(max_examples=1500, deadline=None)
 @given(st.sampled_from(sorted(SAMPLES)), st.data())
-def test_mutated_bodies_get_the_old_decoders_decisions(topic, data):
+def test_mutated_bodies_get_the_checked_decoders_decisions(topic, data):
     """Any key (the envelope's and a nested message's too) replaced, deleted or added, or one
     element of a list replaced, by values of every msgpack type."""
     body = body_of(SAMPLES[topic])
@@ -197,7 +198,7 @@ def _bad_values(tp: Any, meta: Any) -> list[Any]:
 
 
 @pytest.mark.parametrize("topic", sorted(TOPICS))
-def test_wrong_types_out_of_bound_numbers_and_too_long_lists_are_dropped_as_the_old_decoder_did(topic):
+def test_wrong_types_out_of_bound_numbers_and_too_long_lists_are_dropped_as_the_checked_decoder_drops_them(topic):
     """Every field: bool for an int or a float, str for a number, floats for ints, ints past
     int64 or below a bound, numbers just past each bound, lists one too long or too short,
     strings and tables one over their bounds."""
@@ -224,7 +225,7 @@ def test_ints_for_floats_are_let_in_as_floats_and_each_bound_itself_is_let_in(to
                 assert type(v) is float and v == value
 
 
-def test_the_envelope_is_read_as_the_old_decoder_read_it():
+def test_the_envelope_is_read_as_the_checked_decoder_reads_it():
     body = body_of(SAMPLES["ball.prediction"])
     cases = [
         ({"_v": SCHEMA_VERSION + 1}, "schema_version"),
@@ -232,7 +233,7 @@ def test_the_envelope_is_read_as_the_old_decoder_read_it():
         ({"_v": "1"}, "schema_version"),
         ({"_topic": "ball.track"}, "topic_mismatch"),
         ({"_topic": b"ball.prediction"}, "topic_mismatch"),
-        ({"_v": float(SCHEMA_VERSION)}, None),  # == 1: the old decoder let these in, so does this one
+        ({"_v": float(SCHEMA_VERSION)}, None),  # == 1: the checked decoder lets these in, so does the fast one
         ({"_v": True}, None),
     ]
     for change, reason in cases:
@@ -249,7 +250,7 @@ def test_the_envelope_is_read_as_the_old_decoder_read_it():
     assert assert_same(frames_of("plan.request", request)).startswith("invalid: prediction.spare")
 
 
-def test_bad_bytes_get_the_old_reasons():
+def test_bad_bytes_get_the_checked_decoders_reasons():
     sample = body_of(SAMPLES["ball.observation"])
     topic, body = encode(SAMPLES["ball.observation"])
     cases = {
@@ -269,7 +270,7 @@ def test_bad_bytes_get_the_old_reasons():
             assert assert_same([topic, bad]).startswith(reason + ":"), bad
 
 
-def test_single_precision_floats_are_read_as_the_old_decoder_read_them():
+def test_single_precision_floats_are_read_as_the_checked_decoder_reads_them():
     for topic in sorted(TOPICS):
         body = body_of(SAMPLES[topic])
         assert not isinstance(assert_same(frames_of(topic, body)), str)
@@ -281,11 +282,12 @@ def test_single_precision_floats_are_read_as_the_old_decoder_read_them():
 
 
 @pytest.mark.parametrize("topic", sorted(TOPICS))
-def test_the_encoders_bytes_are_the_old_encoders(topic):
-    """Recordings made before read back, and ones made now read in older checkouts."""
+def test_the_encoders_bytes_are_msgpacks_packing_of_the_plain_fields(topic):
+    """Byte for byte what msgpack makes of to_plain and the envelope: the wire format is fixed, so
+    a recording reads back in every checkout."""
     msg = SAMPLES[topic]
-    old = [topic.encode(), msgpack.packb({**to_plain(msg), "_v": SCHEMA_VERSION, "_topic": topic}, use_bin_type=True)]
-    assert encode(msg) == old
+    want = [topic.encode(), msgpack.packb({**to_plain(msg), "_v": SCHEMA_VERSION, "_topic": topic}, use_bin_type=True)]
+    assert encode(msg) == want
     stamped = stamp(msg, seq=2**40, src="tracker", t_sent=T0 + 0.25)
     assert encode_stamped(msg, 2**40, "tracker", T0 + 0.25) == encode(stamped)
     assert Decoder(CHECK).decode(encode_stamped(msg, 2**40, "tracker", T0 + 0.25), T0) == stamped
@@ -298,8 +300,8 @@ def test_numpy_values_are_encoded_as_python_numbers():
     )
     plain = Heartbeat(service="x", t=T0, state="running", counters={"n": np.int64(4), "a": np.uint8(1)})
     for m in (msg, plain):
-        old = msgpack.packb({**to_plain(m), "_v": SCHEMA_VERSION, "_topic": m.topic}, use_bin_type=True)
-        assert encode(m)[1] == old
+        want = msgpack.packb({**to_plain(m), "_v": SCHEMA_VERSION, "_topic": m.topic}, use_bin_type=True)
+        assert encode(m)[1] == want
         assert Decoder().decode(encode(m)) is not None
 
 

@@ -143,7 +143,8 @@ def test_a_new_stroke_takes_over_from_the_corrected_setpoints_without_a_jump(cfg
 @pytest.mark.parametrize("kind", ["hold", "strike_ending_at_its_hit"])
 def test_a_command_whose_last_knot_ends_the_fade_takes_over_without_crashing(cfg, now, kind):
     """A hold (one knot) or a strike whose t_hit is its last knot, taking over from a running
-    stroke: the fade of the old setpoints once got a quintic of zero length (LinAlgError)."""
+    stroke: the fade from the running stroke's setpoints is then a quintic of zero length, which
+    must not raise (numpy's LinAlgError)."""
     node = node_for(cfg)
     try:
         first = strike_command(node, now)

@@ -58,7 +58,8 @@ def flight(
 
 def test_a_camera_the_ball_is_out_of_is_not_searched_while_the_others_track_it(cfg):
     """Low over the robot's end of the table only CC/CD see the ball (CA/CB's pixels are 100 px and
-    more off their frames): CA/CB got a full-frame search at every trigger."""
+    more off their frames), so CA/CB are not searched; without the view horizon (the baseline) they
+    get a full-frame search at every trigger."""
     node = searching_every_second(cfg)
     out = flight(node, LOW_NEAR, (0.0, -1.0, 0.0), 20)
     assert all(out[3:])  # observed at every trigger once found

@@ -73,7 +73,7 @@ def test_a_landing_is_learned_against_the_plan_the_stroke_carried(cfg):
 
 def test_one_forged_landing_is_not_learned_and_every_plan_goes_on_also_after_a_restart(cfg):
     """Past the edge's checks (a landing from inside the process, or from an older version), the
-    memory still refuses p = (1e300, 1e300): it used to be stored and make every plan fail."""
+    memory still refuses p = (1e300, 1e300): stored, it would make every plan fail."""
     node = StrategyNode(cfg)
     h = Harness(node)
     for i in range(1, 13):

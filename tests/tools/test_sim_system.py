@@ -10,12 +10,11 @@ The clock runs at time scale 1: a test on a slowed clock cannot see a regression
 real-time path. `behind_clock` says how much of the session the host could not keep up with
 (camera frames the capture skipped, arm states without a new drive sample). The target, at most
 1 % each, is a speed target: it is measured where speed is (`ttbot bench --case system`, and
-20-rally runs, docs/design/realtime.md), not asserted here. On this 2-core shared host the same code
-skips 0.2 % of the frames at one hour and 4.3 % at a slower one (the machine's CPU per unit of work
-varies by a third), and a clean `make test` failed on a 1 % bound at 4.0 %: a pass that depends
-on the hour says nothing about the code. What this test asserts is that the real-time path has not
-collapsed: at most 10 % of the frames skipped (before the pipeline was rebuilt for real time it
-skipped 56 % and returned 61 %), and 90 % of the balls returned.
+20-rally runs, docs/design/realtime.md), not asserted here. On a 2-core shared host the same code
+skips from 0.2 % to 4.3 % of the frames depending on the hour (the machine's CPU per unit of work
+varies by a third): a 1 % bound would pass or fail with the hour and say nothing about the code.
+What this test asserts is that the real-time path has not collapsed: at most 10 % of the frames
+skipped, and 90 % of the balls returned.
 """
 
 from __future__ import annotations
