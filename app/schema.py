@@ -8,7 +8,7 @@ goes back to plain data (dicts, lists, numbers) for TOML or msgpack.
 The wire's hot path does not call `build`: `wire_struct(cls)` turns the same type hints and
 `param(...)` bounds into a msgspec Struct whose types carry the bounds as `msgspec.Meta`
 constraints, which msgspec checks in C while it decodes, and `from_wire(cls)` makes the
-dataclass from it (app/bus/wire.py says why, with the figures). These are the two validations,
+dataclass from it (app/bus/wire.py says why). These are the two validations,
 held to the same decisions by tests/bus/test_wire_equivalence.py.
 
 `build` validates one way, field by field, with no faster path beside it, because none of its

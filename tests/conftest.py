@@ -62,6 +62,8 @@ SLOW_TESTS = {
 ALONE = {
     "tools/test_sim_system.py",  # rallies at time scale 1: the robot's real-time figures
     "perception/test_pylon_rig.py",  # emulated cameras at their rate: a busy host misses triggers
+    # counts the test loop's cycles against the drives' wall-clock heartbeat timeout
+    "services/test_arm_faults.py::test_a_lost_heartbeat_quick_stops_every_drive_within_three_syncs",
     "services/test_transport.py::test_a_timer_tick_is_one_wake_up_of_the_loop_and_never_early",
 }
 
