@@ -234,3 +234,20 @@ def test_the_whole_robot_plays_through_the_emulated_cameras(tmp_path):
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
     summary = json.loads(run.stdout.strip().splitlines()[-1])
     assert summary["returned"] >= 1, summary
+
+
+def test_a_camera_another_process_holds_is_one_line_naming_it(cfg, monkeypatch):
+    """pylon refuses to open a camera another application controls (the emulator never does: it
+    opens one device twice): that refusal is one DeviceError naming the camera and the holder."""
+    from pypylon import genicam, pylon
+
+    class Held(pylon.InstantCamera):
+        def Open(self):
+            raise genicam.RuntimeException(
+                "Device is exclusively opened by another client. The device is controlled by another application."
+            )
+
+    monkeypatch.setattr(pylon, "InstantCamera", Held)
+    setup = pylon_cameras(cfg)
+    with pytest.raises(DeviceError, match=r"^camera ca: pylon camera 0815-0000 held by another process$"):
+        PylonCamera("ca", setup.cameras["ca"]).open()
