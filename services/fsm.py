@@ -52,6 +52,13 @@ class FsmNode(Node):
                 )
         return out
 
+    def health(self) -> str:
+        """Fault while the state machine is in its fault state (the arm faulted or fell silent)."""
+        return "fault" if self.fsm.state == "fault" else "running"
+
+    def health_reason(self) -> str:
+        return self.fsm.reason if self.fsm.state == "fault" else ""
+
     def on_failure(self, what: str, err: Exception, now: float) -> list[Message]:
         log.error(f"fsm logic failed in {what}: {type(err).__name__}: {err}")
         return self._logged(self.fsm.on_failure(what, err, now))

@@ -124,6 +124,7 @@ class RobotFsm:
         self.trajectory: Strike | None = None  # what the arm was last commanded
         self.arm_state: ArmState | None = None
         self.arm_seen = 0.0  # when the last arm.state came [s]
+        self.reason = ""  # why the last transition was taken (in fault: why the arm is lost)
         self.started: float | None = None  # the first tick [s]
         self.leased = 0.0  # when the lease was last renewed [s]
         self.next_request = 1
@@ -140,6 +141,7 @@ class RobotFsm:
     def _fire(self, trigger: str, now: float, reason: str) -> None:
         previous = self.state
         getattr(self, trigger)()
+        self.reason = reason
         self._out.append(FsmState(t=now, state=self.state, previous=previous, reason=reason, t_capture=self._capture))
 
     def _flush(self) -> list[Message]:
