@@ -29,6 +29,7 @@ import os
 import stat
 from collections import Counter
 from collections.abc import Iterable
+from itertools import takewhile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -69,9 +70,23 @@ def check_private(path: Path, what: str, folder: bool) -> None:
         raise TtbotError(f"{what} {path} has mode {mode:04o}, others may use it: refused (chmod {wanted} {path})")
 
 
+def make_private_folder(folder: Path) -> list[Path]:
+    """Make folder and its missing parents, each 0700 (a parent others may enter is refused as a
+    runtime folder); the folders made, outermost first. One TtbotError line, with the OS's reason,
+    if one cannot be made."""
+    missing = list(takewhile(lambda p: not p.exists(), (folder, *folder.parents)))[::-1]
+    try:
+        for path in missing:
+            path.mkdir(mode=0o700, exist_ok=True)
+    except OSError as err:
+        raise TtbotError(f"key folder {folder} cannot be made: {err.filename}: {err.strerror}") from None
+    return missing
+
+
 def create_keys(folder: Path, names: Iterable[str], force: bool = False) -> list[str]:
-    """A key pair per name in folder (made 0700); the names made. Existing pairs are kept unless force."""
-    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    """A key pair per name in folder (made 0700, as its missing parents); the names made. Existing
+    pairs are kept unless force."""
+    make_private_folder(folder)
     check_private(folder, "key folder", folder=True)
     made = []
     old = os.umask(0o077)  # the secret file is never readable by others, not even for an instant

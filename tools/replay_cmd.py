@@ -20,11 +20,11 @@ import numpy as np
 import zmq
 
 from ttbot.arm.kinematics import ArmModel
-from ttbot.bus.messages import ArmState, BallObservation, BallPrediction, FsmState, PlanReply, PlanRequest
+from ttbot.bus.messages import ArmState, BallObservation, BallPrediction, FsmState, Message, PlanReply, PlanRequest
 from ttbot.config import config_dir
 from ttbot.errors import TtbotError
 from ttbot.fsm.machine import RobotFsm
-from ttbot.record.session import SessionReader
+from ttbot.record.session import RecordingError, SessionReader
 from ttbot.services.transport import Publisher, Security, endpoint
 from ttbot.settings import Config
 from ttbot.strategy.planner import Planner
@@ -41,7 +41,7 @@ def register(sub, common: argparse.ArgumentParser) -> dict:
     return {"replay": run}
 
 
-def _read(path: str):
+def _read(path: str) -> tuple[list[Message], SessionReader]:
     """The recording's messages (a cut-off one's up to its last complete chunk); RecordingError, one
     line, for a file that is not a recording of this version (missing, empty, not MCAP)."""
     reader = SessionReader(Path(path))
@@ -50,6 +50,8 @@ def _read(path: str):
 
 
 def run(args: argparse.Namespace, cfg: Config) -> int:
+    """The replay's result on stdout; a cut-off recording is replayed as far as it reads, then one
+    RecordingError line (exit 2): the session's end is missing from what was compared."""
     if args.speed <= 0:
         raise TtbotError("--speed must be > 0")
     messages, reader = _read(args.session)
@@ -60,6 +62,11 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
     else:
         for key, value in result.items():
             print(f"{key}: {value}")
+    if reader.truncated:
+        raise RecordingError(
+            f"{args.session}: cut off after {len(messages)} messages ({reader.detail}), replayed as far as that: "
+            f"'ttbot record recover {args.session}' writes a complete copy"
+        )
     return 0
 
 

@@ -41,12 +41,20 @@ PROGRESS_EVERY = 50  # returns: a long rally says how far it got
 EMULATED = ("ca", "cb", "cc", "cd")  # the cameras --cameras pylon puts on pylon's emulated ones
 STAND_INS = ("sim", "drives")  # processes that stand in for the world and the drives (plus the rendering)
 BEHIND_WARN = 0.01  # skipped frames or stale arm states beyond this share: the host is too slow for the clock
+RALLIES = 5  # rallies played when neither --rallies nor sim.rally.rallies gives a number (0 there: forever)
 
 
 def register(sub, common: argparse.ArgumentParser) -> dict:
     p = sub.add_parser("sim", parents=[common], help="run the whole robot on the built-in physics stub")
-    p.add_argument("--rallies", type=int, default=5, help="rallies to play (default 5)")
-    p.add_argument("--max-rally", type=int, default=5, help="a rally ends after this many returns (default 5)")
+    p.add_argument(
+        "--rallies", type=int, default=None, help=f"rallies to play (default: sim.rally.rallies, else {RALLIES})"
+    )
+    p.add_argument(
+        "--max-rally",
+        type=int,
+        default=None,
+        help="a rally ends after this many returns (default: sim.rally.max_rally)",
+    )
     p.add_argument("--mode", choices=["cooperative", "competitive"], help="mode overlay")
     p.add_argument(
         "--time-scale",
@@ -76,13 +84,34 @@ def _config_argv(args: argparse.Namespace, extra: list[str]) -> list[str]:
     return config_argv(args) + [a for s in extra for a in ("--set", s)]
 
 
+def rally_counts(args: argparse.Namespace, cfg: Config) -> tuple[int, int]:
+    """The session's rallies and returns per rally: the options, else sim.rally's; its rallies 0
+    (forever) plays RALLIES, so that a `ttbot sim` ends by itself."""
+    if (args.rallies is not None and args.rallies < 1) or (args.max_rally is not None and args.max_rally < 1):
+        raise TtbotError("--rallies and --max-rally must be at least 1")
+    return args.rallies or cfg.sim.rally.rallies or RALLIES, args.max_rally or cfg.sim.rally.max_rally
+
+
+def session_settings(args: argparse.Namespace, cfg: Config, recording: Path, runtime: Path) -> list[str]:
+    """The --set values the session's processes get after the command line's own: the rally counts,
+    the recording, the private runtime folder, the simulated drives and the clock's epoch."""
+    rallies, max_rally = rally_counts(args, cfg)
+    return [
+        f"sim.rally.rallies={rallies}",
+        f"sim.rally.max_rally={max_rally}",
+        f'recorder.file="{recording}"',
+        f'bus.runtime_dir="{runtime}"',
+        "can.simulated=true",
+        f"clock.epoch_s={time.time()!r}",  # every process slows from the same instant
+    ]
+
+
 def _interrupt(signum: int, _frame: object) -> None:
     raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
 def run(args: argparse.Namespace, cfg: Config) -> int:
-    if args.rallies < 1 or args.max_rally < 1:
-        raise TtbotError("--rallies and --max-rally must be at least 1")
+    rallies, max_rally = rally_counts(args, cfg)
     if args.time_scale is not None and not 0.0 < args.time_scale <= 1.0:
         raise TtbotError(f"--time-scale must be in (0, 1], not {args.time_scale}")
     stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -90,14 +119,7 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     recording = out_dir / f"sim-{stamp}.mcap"
     runtime = Path(tempfile.mkdtemp(prefix="ttbot-sim-"))
-    extra = [
-        f"sim.rally.rallies={args.rallies}",
-        f"sim.rally.max_rally={args.max_rally}",
-        f'recorder.file="{recording}"',
-        f'bus.runtime_dir="{runtime}"',
-        "can.simulated=true",
-        f"clock.epoch_s={time.time()!r}",  # every process slows from the same instant
-    ]
+    extra = session_settings(args, cfg, recording, runtime)
     if args.time_scale is not None:
         extra.append(f"clock.scale={args.time_scale!r}")
     if args.cameras == "pylon":
@@ -145,8 +167,8 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
             pids = {name: c.proc.pid for name, c in sup.children.items() if c.proc is not None}
             meter.start(pids, time.monotonic())
             slowed = f", slowed to {cfg.clock.scale:g} of real time" if cfg.clock.scale != 1.0 else ""
-            say(f"ttbot sim: {args.rallies} rallies of at most {args.max_rally} returns, {cfg.mode.name} mode{slowed}")
-            done = _play(sub, sup, args, cfg.clock.scale, say, problems, render)
+            say(f"ttbot sim: {rallies} rallies of at most {max_rally} returns, {cfg.mode.name} mode{slowed}")
+            done = _play(sub, sup, rallies, max_rally, cfg.clock.scale, say, problems, render)
             cpu = meter.shares(
                 {name: c.proc.pid for name, c in sup.children.items() if c.proc is not None}, time.monotonic()
             )
@@ -212,11 +234,11 @@ def _wait_running(sub: Subscriber, sup: Supervisor, names: set[str], timeout_s: 
 
 
 def _play(
-    sub: Subscriber, sup: Supervisor, args: argparse.Namespace, scale: float, say, problems: list[str], render: list
+    sub: Subscriber, sup: Supervisor, rallies: int, max_rally: int, scale: float, say, problems: list[str], render: list
 ) -> bool:
     """Until the stub says done; `render` gets (t, render_cpu_ms) of the capture's first and last heartbeats."""
     # a generous wall-clock limit: a rally exchange takes ~1.5 s of simulated time
-    deadline = time.monotonic() + 120.0 + args.rallies * (3.0 + 2.5 * args.max_rally) / scale
+    deadline = time.monotonic() + 120.0 + rallies * (3.0 + 2.5 * max_rally) / scale
     while time.monotonic() < deadline:
         for line in sup.poll():
             problems.append(line)

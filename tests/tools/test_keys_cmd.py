@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
+
+import pytest
 
 from ttbot.services.registry import key_names
 
@@ -42,3 +45,23 @@ def test_keys_init_refuses_a_folder_others_may_read_with_one_line(tmp_path):
         result.stderr
         == f"ttbot: error: key folder {folder} has mode 0755, others may use it: refused (chmod 0700 {folder})\n"
     )
+
+
+def test_keys_init_makes_missing_parents_private_too_and_says_so(tmp_path):
+    folder = tmp_path / "run" / "keys"
+    made = keys("init", "--dir", str(folder))
+    assert made.returncode == 0 and f"made {tmp_path / 'run'} (0700)" in made.stdout
+    assert (tmp_path / "run").stat().st_mode & 0o777 == 0o700
+    assert folder.stat().st_mode & 0o777 == 0o700
+
+
+@pytest.mark.parametrize("under", ["a file", "/proc"])
+def test_keys_init_on_a_folder_that_cannot_be_made_is_one_line_with_the_reason(tmp_path, under):
+    if under == "a file":
+        (tmp_path / "afile").write_text("")
+        folder, reason = tmp_path / "afile" / "keys", "Not a directory"
+    else:
+        folder, reason = Path("/proc/ttbot-keys"), "No such file or directory"
+    result = keys("init", "--dir", str(folder))
+    assert result.returncode == 2 and result.stdout == ""
+    assert result.stderr == f"ttbot: error: key folder {folder} cannot be made: {folder}: {reason}\n"
