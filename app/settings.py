@@ -20,7 +20,7 @@ from ttbot.arm.fault import SafetyConfig
 from ttbot.arm.kinematics import ArmConfig, ArmModel
 from ttbot.arm.posture import PostureConfig
 from ttbot.arm.servo_correction import ServoCorrectionConfig
-from ttbot.arm.servo_link import CanConfig
+from ttbot.arm.servo_link import CanConfig, check_eds
 from ttbot.bus.config import BusConfig
 from ttbot.bus.meaning import EdgeLimits, JointRanges, MeaningCheck
 from ttbot.clock import Clock
@@ -129,14 +129,23 @@ class Config:
 
 def load_config(files: Sequence[str | Path] = (), sets: Sequence[str] = ()) -> Config:
     """config/default.toml, the overlay files in order, then the --set pairs, validated into Config,
-    with every file it names (the URDF, the EDS, calibration files) there to be read."""
+    with every file it names (the URDF, the EDS, calibration files) there to be read and the EDS
+    one canopen reads with every object the drives need."""
     cfg = load_table(Config, files, sets)
+
+    def source(key: str) -> str:
+        layers = load_layers(files, sets)
+        return source_of(key, merge_layers(layers)[1], layers[0][0])
+
     for key, path in referenced_files(cfg):
         if not path.is_file():
-            layers = load_layers(files, sets)
-            origin = merge_layers(layers)[1]
             found = Described(f"{path} (a folder)" if path.is_dir() else f"{path} (no such file)")
-            raise ConfigError(source_of(key, origin, layers[0][0]), key, "an existing file", found)
+            raise ConfigError(source(key), key, "an existing file", found)
+    eds = config_dir() / cfg.can.eds
+    try:
+        check_eds(eds, cfg.can.node_ids[0])
+    except ValueError as err:
+        raise ConfigError(source("can.eds"), "can.eds", "an EDS canopen reads", Described(f"{eds}: {err}")) from None
     return cfg
 
 

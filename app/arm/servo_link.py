@@ -26,6 +26,7 @@ drives' own process: `ttbot service drives`).
 
 from __future__ import annotations
 
+import configparser
 import logging
 import math
 import threading
@@ -294,17 +295,7 @@ class ServoLink:
     def _configure(self, joint: int, node: canopen.RemoteNode) -> None:
         """The drive's settings by SDO: required objects always, optional ones where the EDS has them."""
         where = f"node {node.id} ({self.eds.name})"
-        for obj in (
-            cia402.MODES_OF_OPERATION,
-            cia402.POSITION_LIMIT_MIN,
-            cia402.POSITION_LIMIT_MAX,
-            cia402.PRODUCER_HEARTBEAT,
-            cia402.CONTROLWORD,
-            cia402.STATUSWORD,
-            cia402.POSITION_ACTUAL,
-            cia402.VELOCITY_ACTUAL,
-            cia402.TARGET_POSITION,
-        ):
+        for obj in REQUIRED:
             if not has(node, obj):
                 raise DeviceError(f"{where}: the EDS lacks the required object {obj}")
         units, arm = self.units, self.arm
@@ -540,6 +531,47 @@ def _rx_values(layout: PdoLayout, controlword: int, target: int) -> list[int]:
         cia402.MODES_OF_OPERATION.index: cia402.CSP_MODE,
     }
     return [known.get(index, 0) for index, _ in layout.objects]
+
+
+REQUIRED = (
+    cia402.MODES_OF_OPERATION,
+    cia402.POSITION_LIMIT_MIN,
+    cia402.POSITION_LIMIT_MAX,
+    cia402.PRODUCER_HEARTBEAT,
+    cia402.CONTROLWORD,
+    cia402.STATUSWORD,
+    cia402.POSITION_ACTUAL,
+    cia402.VELOCITY_ACTUAL,
+    cia402.TARGET_POSITION,
+)  # the objects every drive's EDS has: bring-up (and the simulated drives) stop without them
+
+
+def check_eds(path: Path, node_id: int) -> None:
+    """Raise ValueError (one line) when the EDS at path cannot describe a drive: canopen's parser
+    rejects it, it gives a DefaultValue or ParameterValue that is not a value of its object's data
+    type (canopen skips such a value without a word and keeps None), or it lacks a required object.
+    node_id stands for $NODEID in the values that name it."""
+    eds_log = logging.getLogger("canopen.objectdictionary.eds")
+    level, eds_log.level = eds_log.level, logging.ERROR  # its warnings (no DeviceInfo) are not the one line
+    try:
+        od = canopen.objectdictionary.import_od(str(path), node_id)
+    except (configparser.Error, ValueError, KeyError, canopen.objectdictionary.ObjectDictionaryError) as err:
+        raise ValueError(" ".join(str(err).split()) or type(err).__name__) from None
+    finally:
+        eds_log.level = level
+    records = (canopen.objectdictionary.ODRecord, canopen.objectdictionary.ODArray)
+    for obj in od.values():
+        for var in obj.values() if isinstance(obj, records) else (obj,):
+            for key, raw, value in (
+                ("DefaultValue", getattr(var, "default_raw", None), var.default),
+                ("ParameterValue", getattr(var, "value_raw", None), var.value),
+            ):
+                if raw and raw.strip() and value is None:  # an empty value (vendors' EDS have them) is none
+                    where = f"0x{var.index:04X}sub{var.subindex} ({var.name})"
+                    raise ValueError(f"{where}: {key}={raw} is not a value of its data type")
+    missing = [str(obj) for obj in REQUIRED if od.get_variable(obj.index, obj.subindex) is None]
+    if missing:
+        raise ValueError(f"it lacks the required objects {', '.join(missing)}")
 
 
 def has(node: canopen.BaseNode, obj: cia402.Obj) -> bool:
