@@ -187,11 +187,9 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
     }
     if cpu:
         result["cpu"] = cpu_summary(cpu, render, cfg.clock.scale)
+    result["plot"] = write_plot(summary, cfg, out_dir / f"sim-{stamp}-landings.png", problems)
     if problems:
         result["problems"] = problems
-    plot = out_dir / f"sim-{stamp}-landings.png"
-    _plot(summary, cfg, plot)
-    result["plot"] = str(plot)
     if args.json:
         print(json.dumps(result))
     else:
@@ -338,9 +336,16 @@ def _print(r: dict) -> None:
         )
     for line in r.get("problems", []):
         print(f"problem: {line}")
-    print(f"recording {', '.join(r['recordings']) or 'none'}; plot {r['plot']}")
+    print(f"recording {', '.join(r['recordings']) or 'none'}; plot {r['plot'] or 'none'}")
 
 
-def _plot(summary: SessionSummary, cfg: Config, path: Path) -> None:
+def write_plot(summary: SessionSummary, cfg: Config, path: Path, problems: list[str]) -> str | None:
+    """The landing plot's path, or None with one line in problems when it cannot be written (a full
+    disk): the summary is printed all the same."""
     title = f"{summary.returned}/{summary.incoming} returned"
-    path.write_bytes(figures.landings(summary.landings, title=title, **table_geometry(cfg)))
+    try:
+        path.write_bytes(figures.landings(summary.landings, title=title, **table_geometry(cfg)))
+    except OSError as err:
+        problems.append(f"the landing plot was not written: {path}: {err.strerror or err}")
+        return None
+    return str(path)

@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 from tests.record.test_session import write
+from ttbot.record.summary import summarise
 from ttbot.settings import load_config
 from ttbot.tools import sim_cmd
 from ttbot.tools.cli import main
@@ -43,3 +44,13 @@ def test_sim_hands_its_processes_the_rally_counts_of_set_unless_its_options_say_
     assert child_rally("sim.rally.max_rally=300", "sim.rally.rallies=2") == (2, 300)
     assert child_rally("sim.rally.max_rally=300", options=("--max-rally", "7", "--rallies", "3")) == (3, 7)
     assert child_rally() == (5, 5)  # the config's rallies 0 (forever): ttbot sim plays 5 and ends
+
+
+def test_a_landing_plot_that_cannot_be_written_is_a_problem_line_not_a_crash(cfg, tmp_path):
+    """A full disk (here: a folder that is not there) skips the plot with one problem line; the
+    summary is printed all the same."""
+    problems: list[str] = []
+    summary = summarise([])
+    assert sim_cmd.write_plot(summary, cfg, tmp_path / "gone" / "landings.png", problems) is None
+    assert len(problems) == 1 and problems[0].startswith("the landing plot was not written: ")
+    assert sim_cmd.write_plot(summary, cfg, tmp_path / "landings.png", []) == str(tmp_path / "landings.png")
