@@ -75,7 +75,6 @@ class CaptureNode(Node):
             self.tick_period_s = self.rig.step_period_s
         if self.playback is not None:
             self.latest_only = frozenset()  # sim.truth is the ball's state here, not a trigger: none is skipped
-        self.min_cameras = cfg.capture.min_cameras
         self.detector = BallDetector(cfg.perception.detector)
         self.pixels = {n: PixelTrack() for n in names}
         self.count = {
@@ -149,7 +148,7 @@ class CaptureNode(Node):
         return []
 
     def health(self) -> str:
-        if self.rig is not None and len(self.rig.open_cameras) < self.min_cameras:
+        if self.rig is not None and len(self.rig.open_cameras) < self.cfg.capture.min_cameras:
             return "fault"
         return "running"
 
@@ -157,8 +156,8 @@ class CaptureNode(Node):
         if self.rig is None:
             return ""
         absent = self.rig.absent()
-        if len(self.rig.open_cameras) < self.min_cameras:
-            return f"fewer than {self.min_cameras} cameras open: " + "; ".join(absent.values())
+        if len(self.rig.open_cameras) < self.cfg.capture.min_cameras:
+            return f"fewer than {self.cfg.capture.min_cameras} cameras open: " + "; ".join(absent.values())
         return "; ".join(absent.values())
 
     def on_tick(self, now: float) -> list[Message]:
@@ -185,7 +184,7 @@ class CaptureNode(Node):
         """One trigger period of the rig: the newest set with enough cameras is observed."""
         self._now = now
         complete, incomplete = self.rig.step(now)
-        usable = complete + [s for s in incomplete if len(s.frames) >= self.min_cameras]
+        usable = complete + [s for s in incomplete if len(s.frames) >= self.cfg.capture.min_cameras]
         if not usable:
             return []
         newest = max(usable, key=lambda s: s.t_s)

@@ -3,6 +3,7 @@ and the capture's own work on sets of 4 frames from the SDK's emulated cameras (
 
 from __future__ import annotations
 
+import itertools
 import tempfile
 import time
 from collections.abc import Callable
@@ -77,7 +78,7 @@ def _capture_pylon(cfg: Config, tracked: bool) -> Callable[[], object]:
     predicted = {n: (c.project(p[None])[0] + 2.0 if tracked else None) for n, c in cams.items()}
     grouping = FrameSets(tuple(cams), 1 / 200.0, 0.002, 0.02, software_trigger=True)
     frames = sets[-1].frames
-    k = iter(range(10**9))
+    k = itertools.count()
 
     def one() -> object:
         trigger = next(k)

@@ -13,8 +13,8 @@ Each `step(now)` (the capture calls it at the trigger rate):
      (the emulator and cameras without a clock report timestamp 0; the spread of the receipt
      delay is measured by `ReceiptClock`);
    - hardware trigger or free run: the camera's own timestamp mapped to the host clock by the
-     robust offset-and-drift fit of `CameraClock`, or the receipt time less its measured delay
-     where the camera has no clock;
+     robust offset-and-drift fit of `CameraClock`, or the receipt time where the camera has no
+     clock (nothing tells the host when such an exposure began);
 3. frames go into `FrameSets`; complete sets, and incomplete ones past the timeout, come out;
 4. absent cameras are tried again every `reopen_period_s`.
 With a software trigger, the step begins by sending the next trigger to every open camera.
@@ -71,15 +71,10 @@ class _Member:
 class CameraRig:
     """The rig's state: its cameras, the frame sets, the trigger counter, the counts."""
 
-    def __init__(
-        self,
-        cameras: dict[str, CameraConfig],
-        cfg: RigConfig,
-        make: Callable[[str, CameraConfig], PylonCamera] = PylonCamera,
-    ) -> None:
+    def __init__(self, cameras: dict[str, CameraConfig], cfg: RigConfig) -> None:
         self.cfg = cfg
         self.members = {
-            n: _Member(make(n, c), CameraClock(ClockConfig()), ReceiptClock(), deque(maxlen=SENT_KEPT))
+            n: _Member(PylonCamera(n, c), CameraClock(ClockConfig()), ReceiptClock(), deque(maxlen=SENT_KEPT))
             for n, c in cameras.items()
         }
         triggers = {c.device.trigger for c in cameras.values()}
@@ -202,7 +197,7 @@ class CameraRig:
             t_camera = g.t_camera_ticks / TICKS_PER_S
             m.clock.observe(t_camera, g.t_received_s)
             return None, m.clock.to_host(t_camera)
-        return None, m.receipt.to_host(g.t_received_s) if m.receipt.ready else g.t_received_s
+        return None, g.t_received_s  # no clock and no trigger time: the receipt is all the host knows
 
     def _trigger(self, now: float) -> None:
         if self._sent_at and now - self._sent_at[self.next_trigger - 1] < 2.0 * self.sets.tolerance_s:
