@@ -70,10 +70,20 @@ def _ready_at(fault: Fault, inside: list[Event]) -> float | None:
 
 
 def _window_end(fault: Fault, events: list[Event]) -> float | None:
-    """The robot's first hit after the fault's cause ended."""
+    """The robot's first return after the fault's cause ended: a hit after the fsm struck again
+    since its last fault (a racket's contact while the fsm recovers is no return: the stub counts
+    it a hit, and the ball it sends weakly back is the fault's, not play's)."""
     if fault.t_cause_end is None:
         return None
-    return next((e.t for e in events if e.kind == "hit" and e.t >= fault.t_cause_end), None)
+    faulted = False  # the fsm went to fault since the injection and has not struck since
+    for e in events:
+        if e.t < fault.t_inject:
+            continue
+        if e.kind == "fsm" and e.detail in ("fault", "striking"):
+            faulted = e.detail == "fault"
+        elif e.kind == "hit" and e.t >= fault.t_cause_end and not faulted:
+            return e.t
+    return None
 
 
 def fault_rows(faults: list[Fault], events: list[Event]) -> list[FaultRow]:

@@ -15,6 +15,7 @@ def timeline() -> list[Event]:
         Event(11.5, "fsm", "recovery"),
         Event(11.9, "fsm", "waiting"),
         Event(12.0, "fsm", "tracking"),
+        Event(12.1, "fsm", "striking"),
         Event(12.3, "hit"),
         Event(15.0, "hit"),
         Event(16.0, "miss", "no contact"),
@@ -27,7 +28,7 @@ def test_a_faults_cost_runs_from_its_causes_end_to_the_next_hit_and_counts_the_m
     assert row.cause_s == 1.0 and abs(row.to_next_hit_s - 1.3) < 1e-9
     assert abs(row.to_ready_s - 0.9) < 1e-9  # out of fault into waiting at 11.9 s
     assert row.missed == 1 and row.back_in_play  # the ball in flight is allowed
-    assert row.fsm_path == ["fault", "recovery", "waiting", "tracking"]
+    assert row.fsm_path == ["fault", "recovery", "waiting", "tracking", "striking"]
     (calm,) = fault_rows([Fault("kill:recorder", 13.0, 13.2)], timeline())
     assert calm.to_ready_s == 0.0 and calm.missed == 0 and calm.fsm_path == []  # play never stopped
 
@@ -38,6 +39,27 @@ def test_a_fault_whose_cause_never_ended_or_after_which_no_hit_came_is_not_back_
     assert late.to_next_hit_s is None and not late.back_in_play
     (slow,) = fault_rows([Fault("kill:arm", 9.0, 9.1)], [*timeline()[:5], Event(12.0, "fsm", "waiting")])
     assert slow.to_ready_s > 2.0 and not slow.back_in_play
+
+
+def test_a_contact_while_the_fsm_recovers_is_not_the_return_that_ends_a_faults_window():
+    """The 2026-12-24 hour: the arm stopped 1 s, the fsm in fault, then recovering; the racket
+    touched the ball on its way (a weak hit, then the ball bounced on the robot's half): that
+    ball is the fault's, and the fault's cost runs to the next return the fsm struck."""
+    events = [
+        Event(10.0, "hit"),
+        Event(10.1, "fsm", "fault"),
+        Event(11.4, "fsm", "recovery"),
+        Event(11.45, "hit"),
+        Event(11.7, "fsm", "waiting"),
+        Event(12.0, "miss", "the return bounced on the robot's half"),
+        Event(13.3, "fsm", "tracking"),
+        Event(13.5, "fsm", "striking"),
+        Event(13.9, "hit"),
+    ]
+    (row,) = fault_rows([Fault("stop:arm", 10.0, 11.05)], events)
+    assert abs(row.to_next_hit_s - 2.85) < 1e-9 and abs(row.to_ready_s - 0.65) < 1e-9
+    assert row.missed == 1 and row.back_in_play
+    assert between_faults([Fault("stop:arm", 10.0, 11.05)], events) == {"hits": 0, "misses": 0}
 
 
 def test_misses_outside_every_faults_window_are_counted_between_faults():
