@@ -100,6 +100,7 @@ class StrategyNode(Node):
             extra={
                 "fields": {
                     "residual_m": [round(float(r), 4) for r in record.residual_xy],
+                    "level_m": [round(float(b), 4) for b in self.learner.level],
                     "memory": len(self.learner.memory),
                 }
             },

@@ -56,6 +56,7 @@ SLOW_TESTS = {
     "sim/test_player.py::test_the_same_seed_gives_the_same_table",
     "perception/test_perception.py::test_a_whole_flight_is_triangulated_within_3_mm_rms",
     "sim/test_experiment.py::test_without_compensation_the_returns_land_long_like_the_papers",
+    "sim/test_changes.py::test_after_a_racket_swap_the_level_brings_the_landing_back_and_a_memory_that_never_forgets_does_not",
     "services/test_runtime.py::test_ttbot_status_exits_1_and_shows_the_reason_when_a_service_is_not_running",
     "services/test_runtime.py::test_100k_malformed_messages_do_not_stop_the_other_inputs_nor_the_heartbeat",
     "services/test_runtime.py::test_3000_plan_requests_do_not_silence_the_strategy_engine",

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -16,7 +17,9 @@ from ttbot.errors import ConfigError
 from ttbot.record import figures
 from ttbot.settings import Config, load_config
 from ttbot.sim.ball_states import load_ball_states, shared_data_dir
+from ttbot.sim.changes import run_changes
 from ttbot.sim.experiment import ExperimentResult, play_match, policies, run_experiment
+from ttbot.sim.predictability import held_out_errors
 from ttbot.sim.robustness import check_targets, draw_world
 from ttbot.strategy.learning import query
 
@@ -30,6 +33,16 @@ def register(sub, common: argparse.ArgumentParser) -> dict:
         help="instead: N worlds drawn around the configured one (app/sim/robustness.py), the targets on each",
     )  # fmt: skip
     p.add_argument(
+        "--predictability", action="store_true",
+        help="also: how well the query predicts the held-out residuals of the final memory (app/sim/predictability.py)",
+    )  # fmt: skip
+    p.add_argument(
+        "--changes", action="store_true",
+        help="instead: the world changes during the session (new balls, racket swap, rubber wear: "
+        f"app/sim/changes.py), how soon the landing error is back; the figure {CHANGES_FIGURE} in --plot DIR, "
+        f"else in {COMPETITIVE_DIR}",
+    )  # fmt: skip
+    p.add_argument(
         "--competitive", action="store_true",
         help="instead: the landing-point policies against the simulated player at each level of sim.match "
         f"(app/sim/player.py), its table and figure ({COMPETITIVE_FIGURE} in --plot DIR, else in {COMPETITIVE_DIR})",
@@ -40,6 +53,7 @@ def register(sub, common: argparse.ArgumentParser) -> dict:
 COMPETITIVE_DIR = Path("var/experiment")
 MODES = ("cooperative", "competitive")  # cooperative play and the policies of competitive play, as --mode sets them
 COMPETITIVE_FIGURE = "competitive.png"
+CHANGES_FIGURE = "changes.png"
 
 
 def run(args: argparse.Namespace, cfg: Config) -> int:
@@ -48,23 +62,43 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
         return _competitive(args, cfg, balls)
     if args.worlds:
         return _worlds(args, cfg, balls)
+    if args.changes:
+        return _changes(args, cfg, balls)
     start = time.perf_counter()
     result = run_experiment(cfg, balls)
     seconds = time.perf_counter() - start
     summary = result.summary()
-    target_y = result.floor.target_yz[0]
+    target_y = result.noise_floor.target_yz[0]
     print(
         f"target Y = {target_y:.3f} m (Cid {cfg.sim.experiment.cid}), "
         f"{cfg.sim.experiment.offline_returns} offline returns, "
         f"memory {len(result.learner.memory)} records, {seconds:.1f} s"
     )
-    print(f"{'condition':<10} {'n':>5} {'mean Y (m)':>11} {'std Y (m)':>10} {'mean error (m)':>15} {'hit rate':>9}")
-    for name, row in summary["conditions"].items():
+    spin = "spin seen" if cfg.strategy.use_spin_estimate else "spin unseen"
+    print(
+        f"{'condition':<20} {'n':>5} {'mean Y (m)':>11} {'std Y (m)':>10} {'mean error (m)':>15} {'hit rate':>9}"
+        f" {'std / none':>10}"
+    )
+    for regime, rows in ((spin, summary["conditions"]), ("spin seen", summary.get("spin_seen", {}))):
+        none_std = rows.get("none", {}).get("std_y", math.nan)
+        for name, row in rows.items():
+            print(
+                f"{name + ' (' + regime + ')':<20} {row['n']:>5} {row['mean_y']:>11.4f} {row['std_y']:>10.4f}"
+                f" {row['mean_error']:>15.4f} {row['hit_rate']:>9.1%} {row['std_y'] / none_std:>10.2f}"
+            )
+    print(
+        f"noise floor (world physics, true ball: execution and landing noise only): "
+        f"std Y {summary['noise_floor_std_y']:.4f} m"
+    )
+    print(f"model floor (world physics, ball as perceived, {spin}): std Y {summary['model_floor_std_y']:.4f} m")
+    if args.predictability:
+        held = held_out_errors(result.learner.memory, cfg.strategy.learning)
+        summary["predictability"] = held
         print(
-            f"{name:<10} {row['n']:>5} {row['mean_y']:>11.4f} {row['std_y']:>10.4f} {row['mean_error']:>15.4f}"
-            f" {row['hit_rate']:>9.1%}"
+            f"held-out residual y, RMS over the last {held['held_out']} records (fitted on the first "
+            f"{held['fitted']}): mean {held['mean']:.4f} m, global linear {held['global_linear']:.4f} m, "
+            f"estimator {held['estimator']:.4f} m"
         )
-    print(f"noise floor (true model, perception only): std Y {summary['floor_std_y']:.4f} m")
     if args.plot:
         plot(result, cfg, args.plot)
         print(f"plots in {args.plot}")
@@ -81,7 +115,10 @@ def _worlds(args: argparse.Namespace, cfg: Config, balls) -> int:
     rng = np.random.default_rng(cfg.sim.experiment.seed)
     rows = []
     head = f"{'world':<6} {'drag':>5} {'table e':>7} {'rubber':>6} {'bias deg':>12} {'noise':>5} | "
-    print(head + f"{'none std':>8} {'xy err':>7} {'full err':>8} {'full std':>8} {'floor':>6} {'hits':>6} | targets")
+    print(
+        head + f"{'none std':>8} {'xy err':>7} {'full err':>8} {'full std':>8} {'noise':>6} {'model':>6} {'hits':>6}"
+        " | targets"
+    )
     for k in range(args.worlds):
         world = draw_world(cfg.sim.world, cfg.physics.table.restitution, rng)
         summary = run_experiment(replace(cfg, sim=replace(cfg.sim, world=world)), balls).summary()
@@ -95,8 +132,8 @@ def _worlds(args: argparse.Namespace, cfg: Config, balls) -> int:
             f"{k + 1:<6} {world.k_d_scale:>5.2f} {world.table_restitution_scale:>7.3f} {rubber:>6.3f} "
             f"{world.racket_bias_deg[0]:>5.1f},{world.racket_bias_deg[1]:>5.1f} {noise:>6.2f} | "
             f"{c['none']['std_y']:>8.4f} {c['xy']['mean_error']:>7.4f} {c['full']['mean_error']:>8.4f} "
-            f"{c['full']['std_y']:>8.4f} {summary['floor_std_y']:>6.4f} {c['full']['hit_rate']:>6.1%} | "
-            + ("all met" if not failed else "missed: " + ", ".join(failed)),
+            f"{c['full']['std_y']:>8.4f} {summary['noise_floor_std_y']:>6.4f} {summary['model_floor_std_y']:>6.4f}"
+            f" {c['full']['hit_rate']:>6.1%} | " + ("all met" if not failed else "missed: " + ", ".join(failed)),
             flush=True,
         )
     passed = sum(all(r["targets"].values()) for r in rows)
@@ -104,6 +141,44 @@ def _worlds(args: argparse.Namespace, cfg: Config, balls) -> int:
     if args.json:
         print(json.dumps({"worlds": rows, "passed": passed}))
     return 0
+
+
+def _changes(args: argparse.Namespace, cfg: Config, balls) -> int:
+    """Each change of the world against the unchanged session: how soon the landing is back."""
+    ch, learn = cfg.sim.experiment.changes, cfg.strategy.learning
+    start = time.perf_counter()
+    print(
+        f"{cfg.sim.experiment.offline_returns} offline returns, {ch.before_returns} under full compensation, "
+        f"then the change and {ch.after_returns} more; memory: half-life {learn.half_life_returns:g} returns, "
+        f"follow {learn.follow!r}" + (f" (K {learn.level_gain:g})" if learn.follow == "level" else "")
+    )
+    print(
+        f"{'change':<12} {'first mean err m':>16} {'to < ' + format(100 * ch.back_error_m, 'g') + ' cm':>9}"
+        f" {'to spread <= ' + format(ch.back_spread, 'g') + 'x':>17} {'worst after ' + str(ch.drift_settle):>15}"
+        f" {'(unchanged)':>11} {'end mean err m':>14} {'end spread x':>12} {'missed':>6}"
+    )
+    results = run_changes(cfg, balls)
+    for r in results:
+        f = r.figures
+        print(
+            f"{r.change:<12} {f['first_mean_error_m']:>16.4f} {_returns(f['returns_to_mean_error']):>9}"
+            f" {_returns(f['returns_to_spread']):>17} {f['worst_mean_error_after_settle_m']:>15.4f}"
+            f" {f['steady_worst_mean_error_after_settle_m']:>11.4f} {f['end_mean_error_m']:>14.4f}"
+            f" {f['end_spread_ratio']:>12.2f} {f['missed']:>6}"
+        )
+    folder = args.plot or COMPETITIVE_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    series = {r.change: (r.errors_m, r.mean_error_m) for r in results}
+    (folder / CHANGES_FIGURE).write_bytes(figures.changes(series, ch.back_error_m, ch.mean_window))
+    seconds = time.perf_counter() - start
+    print(f"{seconds:.0f} s; figure {folder / CHANGES_FIGURE}")
+    if args.json:
+        print(json.dumps({"changes": {r.change: r.figures for r in results}, "seconds": seconds}))
+    return 0
+
+
+def _returns(k: int | None) -> str:
+    return "not back" if k is None else str(k)
 
 
 def _competitive(args: argparse.Namespace, cfg: Config, balls) -> int:
@@ -160,7 +235,7 @@ def plot(result: ExperimentResult, cfg: Config, folder: Path) -> None:
     import matplotlib.pyplot as plt
 
     folder.mkdir(parents=True, exist_ok=True)
-    target = result.floor.target_yz
+    target = result.noise_floor.target_yz
     for name, cond in result.conditions.items():
         pts = np.array(cond.landed_yz)
         fig, ax = plt.subplots(figsize=(5, 4))
@@ -172,6 +247,7 @@ def plot(result: ExperimentResult, cfg: Config, folder: Path) -> None:
         ax.legend(fontsize=8)
         fig.savefig(folder / f"landing_{name}.png", dpi=110, bbox_inches="tight")
         plt.close(fig)
+    (folder / "spread.png").write_bytes(figures.spreads(result.summary()))
     learner = result.learner
     table = learner.memory
     v = table.column("v_y", "v_z")

@@ -169,3 +169,40 @@ def points_won(table: dict[str, dict[str, dict]]) -> bytes:
     axes[0][0].set_ylabel("points per 100 balls (won: 95 % CI)")
     axes[0][0].legend(fontsize=8)
     return _png(fig)
+
+
+def changes(series: dict[str, tuple[np.ndarray, np.ndarray]], bound_m: float, window: int) -> bytes:
+    """The landing error along Y over the returns after each change of `ttbot experiment --changes`
+    ({change: (errors [m], trailing mean error [m])}, one panel each): every return, the mean error of
+    the last `window`, and its bound."""
+    fig, axes = plt.subplots(len(series), 1, figsize=(7, 2.6 * len(series)), sharex=True, squeeze=False)
+    for ax, (name, (errors, mean_error)) in zip(axes[:, 0], series.items(), strict=True):
+        k = np.arange(1, len(errors) + 1)
+        ax.plot(k, 100.0 * errors, ".", ms=3, alpha=0.4, label="return")
+        ax.plot(k, 100.0 * mean_error, "-", color="r", label=f"|mean| of the last {window}")
+        ax.axhline(100.0 * bound_m, color="k", ls="--", lw=0.8, label=f"{100.0 * bound_m:g} cm")
+        ax.axhline(0.0, color="k", lw=0.5)
+        ax.set_title(name, fontsize=9)
+        ax.set_ylabel("landing error Y [cm]")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7, loc="upper right")
+    axes[-1][0].set_xlabel("returns after the change")
+    return _png(fig)
+
+
+def spreads(summary: dict) -> bytes:
+    """The landing spread (std along Y) of each condition of `ttbot experiment`, in both regimes
+    when it has the spin-seen one, against the noise floor and the model floor (the summary of
+    ExperimentResult.summary())."""
+    regimes = {"as configured": summary["conditions"], "spin seen": summary.get("spin_seen", {})}
+    names = [f"{law}\n{regime}" for regime, rows in regimes.items() for law in rows]
+    stds = [100.0 * row["std_y"] for rows in regimes.values() for row in rows.values()]
+    fig, ax = plt.subplots(figsize=(1.0 + 0.9 * len(names), 3.6))
+    ax.bar(np.arange(len(names)), stds, 0.6, color="#1f77b4")
+    ax.axhline(100.0 * summary["noise_floor_std_y"], color="k", ls="--", lw=1, label="noise floor (true ball)")
+    ax.axhline(100.0 * summary["model_floor_std_y"], color="#d62728", ls=":", lw=1, label="model floor (ball as seen)")
+    ax.set_xticks(np.arange(len(names)), names, fontsize=8)
+    ax.set_ylabel("landing spread, std Y [cm]")
+    ax.legend(fontsize=8)
+    ax.grid(axis="y", alpha=0.3)
+    return _png(fig)

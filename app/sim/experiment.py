@@ -2,9 +2,17 @@
 simulated player.
 
 An offline phase (no compensation) fills the memory; then each condition (none, y, xy, full)
-returns the same kind of incoming balls to the same target. The noise floor is the spread of
-`none` when the planner knows the world's own physics but still sees the ball only through
-perception: what no learning can beat.
+returns the same kind of incoming balls to the same target. Two floors, each the spread of `none`
+when the planner knows more than the robot does:
+- the noise floor: the world's own physics and the ball's true state at the hitting plane, its
+  spin included. What is left is the execution's and the landing observation's noise: what no
+  learning can remove.
+- the model floor: the world's own physics, the ball as the robot perceives it (the tracker, the
+  spin seen or not as strategy.use_spin_estimate says). Learning can beat it: the landing error
+  of an unseen spin or of the tracker's bias depends on the incoming ball, which the memory sees.
+The spin-seen regime plays the same experiment with the planner using the tracker's spin estimate
+(as the robot does), for the laws of sim.experiment.spin_seen_conditions. The side sessions (the
+spin-seen regime and the floors) run in a second process when sim.experiment.workers is 2.
 
 Competitive play (`play_match`): rallies against the player of app/sim/player.py under each
 landing-point policy, the player's returns coming back as the robot's next balls; per policy and
@@ -15,6 +23,7 @@ error, and the robot's own miss rate.
 from __future__ import annotations
 
 import math
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from statistics import NormalDist
 
@@ -62,23 +71,32 @@ class Condition:
 
 @dataclass
 class ExperimentResult:
-    floor: Condition
+    noise_floor: Condition  # `none` planned on the world's physics and the true ball
+    model_floor: Condition  # `none` planned on the world's physics and the perceived ball
     conditions: dict[str, Condition]
     learner: Learner  # the memory and estimator at the end
+    spin_seen: dict[str, Condition] = field(default_factory=dict)  # the conditions with the spin estimate
 
     def summary(self) -> dict:
-        return {
-            "floor_std_y": self.floor.summary()["std_y"],
+        out = {
+            "noise_floor_std_y": self.noise_floor.summary()["std_y"],
+            "model_floor_std_y": self.model_floor.summary()["std_y"],
             "conditions": {name: c.summary() for name, c in self.conditions.items()},
         }
+        if self.spin_seen:
+            out["spin_seen"] = {name: c.summary() for name, c in self.spin_seen.items()}
+        return out
 
 
 class Session:
     """The world, a planner on some physics, its memory, and a stream of incoming balls."""
 
-    def __init__(self, cfg: SimulatedRobot, balls: BallStates, planning: PhysicsParams, seed: int) -> None:
+    def __init__(
+        self, cfg: SimulatedRobot, balls: BallStates, planning: PhysicsParams, seed: int, oracle: bool = False
+    ) -> None:
         self.cfg = cfg
         self.balls = balls
+        self.oracle = oracle  # the planner is handed the true ball at the hitting plane, its spin included
         self.world = World(cfg.physics, cfg.sim.world)
         self.planning = planning
         self.learner = Learner(Memory(":memory:"), cfg.strategy.learning)
@@ -93,7 +111,10 @@ class Session:
                 return start, true
 
     def _perceive(self, start: BallState, true: BallState) -> BallState | None:
-        """P_rein as the planner takes it on the robot (the spin estimate only with use_spin_estimate)."""
+        """P_rein as the planner takes it on the robot (the spin estimate only with use_spin_estimate);
+        the true ball for an oracle session."""
+        if self.oracle:
+            return true
         if self.cfg.sim.world.perception == "noise":
             seen = self.world.perceive(true, self.rng)
         else:
@@ -102,50 +123,94 @@ class Session:
             seen = self.world.track(start, true, tracker, hit.plane_y_m, hit.bounces_allowed, self.rng)
         return None if seen is None else as_planned(seen, self.cfg.strategy.use_spin_estimate)
 
-    def play(self, law: str, cond: Condition) -> None:
-        """One return under `law`, recorded in `cond` and (if it was observed) in the memory."""
+    def play(self, law: str, cond: Condition) -> float:
+        """One return under `law`, recorded in `cond` and (if it was observed) in the memory; its
+        landing error along the landing frame's Y [m] (nan: it did not cross the net)."""
         start, true = self._incoming()
         seen = self._perceive(start, true)
         if seen is None:
             cond.attempts += 1
             cond.refusals["not_tracked"] = cond.refusals.get("not_tracked", 0) + 1
-            return
+            return math.nan
         plan = self.planner.plan(seen, self.cfg.mode, cid=self.cfg.sim.experiment.cid, law=law)
         cond.attempts += 1
         if isinstance(plan, Refusal):
             cond.refusals[plan.reason] = cond.refusals.get(plan.reason, 0) + 1
-            return
+            return math.nan
         out = self.world.execute(true, plan.racket, self.rng)
         cond.hits += out.on_opponent_half
         if out.end not in ("landed", "off_table"):
-            return  # into the net: no landing point to learn from
+            return math.nan  # into the net: no landing point to learn from
+        error_y = math.nan
         if out.landed_xy[1] > 0.0:  # the statistics are of returns that crossed the net (misses: hit rate)
-            cond.landed_yz.append(self.cfg.frames.landing.from_world([*out.landed_xy, 0.0])[1:])
-        if not out.on_opponent_half:
-            return  # the landing cameras see the table's far half, as the tracker's landing events do
-        record = self.planner.record(seen, plan, out.observed_xy)
-        if record is not None:
-            self.learner.add(record)
+            landed_yz = self.cfg.frames.landing.from_world([*out.landed_xy, 0.0])[1:]
+            cond.landed_yz.append(landed_yz)
+            error_y = float(landed_yz[0] - cond.target_yz[0])
+        if out.on_opponent_half:  # the landing cameras see the table's far half, as the tracker's landing events do
+            record = self.planner.record(seen, plan, out.observed_xy)
+            if record is not None:
+                self.learner.add(record)
+        return error_y
 
 
-def run_experiment(cfg: SimulatedRobot, balls: BallStates) -> ExperimentResult:
-    """The protocol of cfg.sim.experiment: offline phase, each condition, and the noise floor."""
+def target_yz(cfg: SimulatedRobot) -> np.ndarray:
+    """The experiment's landing point (Y, Z) [m] in the landing frame."""
+    return Planner(cfg.strategy, cfg.physics, cfg.frames.landing).target(cfg.mode, cfg.sim.experiment.cid, None)[1]
+
+
+def play_conditions(
+    cfg: SimulatedRobot, balls: BallStates, laws: tuple[str, ...]
+) -> tuple[dict[str, Condition], Learner]:
+    """The offline phase, then sim.experiment.returns_per_condition returns under each law in turn."""
     exp = cfg.sim.experiment
-    target_yz = Planner(cfg.strategy, cfg.physics, cfg.frames.landing).target(cfg.mode, exp.cid, None)[1]
     session = Session(cfg, balls, cfg.physics, exp.seed)
-    offline = Condition(target_yz)
+    offline = Condition(target_yz(cfg))
     for _ in range(exp.offline_returns):
         session.play("none", offline)
     conditions = {}
-    for law in exp.conditions:
-        conditions[law] = Condition(target_yz)
+    for law in laws:
+        conditions[law] = Condition(target_yz(cfg))
         for _ in range(exp.returns_per_condition):
             session.play(law, conditions[law])
-    floor_session = Session(cfg, balls, session.world.physics, exp.seed + 1)
-    floor = Condition(target_yz)
+    return conditions, session.learner
+
+
+def play_floor(cfg: SimulatedRobot, balls: BallStates, oracle: bool) -> Condition:
+    """`none` planned on the world's own physics: the noise floor (oracle: the true ball) or the model floor."""
+    exp = cfg.sim.experiment
+    world = World(cfg.physics, cfg.sim.world)
+    session = Session(cfg, balls, world.physics, exp.seed + (2 if oracle else 1), oracle=oracle)
+    floor = Condition(target_yz(cfg))
     for _ in range(exp.returns_per_condition):
-        floor_session.play("none", floor)
-    return ExperimentResult(floor, conditions, session.learner)
+        session.play("none", floor)
+    return floor
+
+
+def spin_seen(cfg: SimulatedRobot) -> SimulatedRobot:
+    """cfg with the planner using the tracker's spin estimate."""
+    return replace(cfg, strategy=replace(cfg.strategy, use_spin_estimate=True))
+
+
+def _side_sessions(cfg: SimulatedRobot, balls: BallStates) -> tuple[Condition, Condition, dict[str, Condition]]:
+    """The floors and the spin-seen regime: everything but the main conditions."""
+    laws = cfg.sim.experiment.spin_seen_conditions
+    seen = play_conditions(spin_seen(cfg), balls, laws)[0] if laws else {}
+    return play_floor(cfg, balls, oracle=True), play_floor(cfg, balls, oracle=False), seen
+
+
+def run_experiment(cfg: SimulatedRobot, balls: BallStates) -> ExperimentResult:
+    """The protocol of cfg.sim.experiment: offline phase, each condition, the floors and the spin-seen
+    regime (those in a second process when sim.experiment.workers is 2: the results are the same)."""
+    exp = cfg.sim.experiment
+    if exp.workers < 2:
+        conditions, learner = play_conditions(cfg, balls, exp.conditions)
+        noise_floor, model_floor, seen = _side_sessions(cfg, balls)
+        return ExperimentResult(noise_floor, model_floor, conditions, learner, seen)
+    with ProcessPoolExecutor(max_workers=1) as pool:
+        side = pool.submit(_side_sessions, cfg, balls)
+        conditions, learner = play_conditions(cfg, balls, exp.conditions)
+        noise_floor, model_floor, seen = side.result()
+    return ExperimentResult(noise_floor, model_floor, conditions, learner, seen)
 
 
 # -- competitive play against the simulated player (app/sim/player.py) -------------------------

@@ -11,7 +11,7 @@ racket velocity and attitude, noise on the observed landing point.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -54,6 +54,28 @@ class WorldConfig:
     landing_sigma_m: float = param(0.005, ge=0.0, le=0.1)  # noise on the observed landing point
 
 
+MIN_MEAN_RETURNS = 10  # a trailing mean error of fewer returns is not one
+MIN_SPREAD_RETURNS = 30  # ... nor a trailing spread
+
+
+@dataclass(frozen=True)
+class ChangesConfig:
+    """`ttbot experiment --changes`: the world changes during the session (app/sim/changes.py)."""
+
+    before_returns: int = param(300, ge=1, le=100_000)  # full compensation before the change
+    after_returns: int = param(500, ge=1, le=100_000)  # ... and after it
+    new_balls_k_d: float = param(1.10, gt=0.0, le=3.0)  # the step of new balls: true drag times this
+    racket_swap_deg: float = param(2.0, ge=-20.0, le=20.0)  # the step of a racket swap: attitude bias about x + this
+    rubber_wear: float = param(0.05, ge=0.0, lt=1.0)  # the drift: the rubber's restitution falls by this share ...
+    wear_returns: int = param(500, ge=1, le=100_000)  # ... over this many returns
+    mean_window: int = param(50, ge=MIN_MEAN_RETURNS, le=10_000)  # returns in the mean error's window
+    spread_window: int = param(100, ge=MIN_SPREAD_RETURNS, le=10_000)  # returns in the spread's window
+    hold: int = param(50, ge=1, le=10_000)  # a figure is back once it stays back this many returns
+    back_error_m: float = param(0.02, gt=0.0, le=1.0)  # the mean error's bound [m]
+    back_spread: float = param(1.1, ge=1.0, le=10.0)  # the spread's bound, times the unchanged session's
+    drift_settle: int = param(100, ge=0, le=100_000)  # the drift's worst mean error counts from this return on
+
+
 @dataclass(frozen=True)
 class ExperimentConfig:
     """The paper's protocol (section 5) in simulation."""
@@ -64,6 +86,11 @@ class ExperimentConfig:
     # the control laws compared ("none", "y", "xy", "full")
     conditions: tuple[Law, ...] = param(("none", "y", "xy", "full"), min_length=1)
     cid: float = param(0.6065, ge=0.3678794, le=1.0)  # the target's index (paper: 0.6065, Y = 1.6 m)
+    # the laws of the spin-seen regime, the same experiment planned with the tracker's spin estimate (() : none);
+    # the same laws in the same order as conditions hand each law a memory of the same size
+    spin_seen_conditions: tuple[Law, ...] = ("none", "y", "xy", "full")
+    workers: int = param(2, ge=1, le=2)  # processes of its independent sessions (floors, spin-seen regime, changes)
+    changes: ChangesConfig = field(default_factory=ChangesConfig)
 
 
 def true_physics(nominal: PhysicsParams, cfg: WorldConfig) -> PhysicsParams:

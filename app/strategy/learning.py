@@ -6,8 +6,25 @@ estimate, and the correction dV_out itself. The estimate dP^ is the nominal mode
 landing residual there. The residual depends on the stroke (a rubber whose restitution falls
 with impact speed errs differently for a slower stroke), so records made under compensation
 differ from those made without: with use_correction the planner solves dV_out = law(dP^(q(dV_out)))
-as a damped fixed point, and the memory tells the strokes apart. A half-life (in returns)
-can also let older records fade when the world drifts.
+as a damped fixed point, and the memory tells the strokes apart.
+
+A world that changes during play (a new box of balls, a swapped racket, a rubber that wears) is
+followed two ways, both configurable:
+- recency: a record's kernel weight halves every half_life_returns newer records (0: never
+  forget). Old records stay in SQLite; they only weigh less.
+- a level (follow = "level"): a landing bias b (x, y) common to every query, the local level
+  model of a random-walk bias observed in white noise (Harvey 1989, ch. 2; its steady-state
+  Kalman filter is exponential smoothing, Muth 1960): for each learned return
+  b += K (dP - (dP^(q) + b)), the estimate is dP^(q) + b, and the memory learns dP - b (each
+  record keeps the level it was learned with, so a restarted process goes on from it and the
+  memory is the same function of q after a restart). A step in the world is taken up by the
+  level in about 1/K returns while the neighbours of a query are all old; recency alone cannot
+  follow a step fast, since the k nearest neighbours of a query stay mostly old records for
+  hundreds of returns (a 6 cm step in 2 cm noise, the defaults: after 20 returns 0.6 cm of it
+  estimated by the half-life alone and 4.9 cm with the level, after 100 returns 1.8 and 6.0 cm;
+  tests/strategy/test_learning.py). The level's cost in a steady world is its own noise,
+  sqrt(K / (2 - K)) of the innovations' sigma (K 0.1: 0.23 sigma; on the tuning worlds the
+  spread of full compensation 1-2 % wider). `ttbot experiment --changes` measures both.
 
 A return whose landing residual is far from what a confident estimate expects there (more than
 outlier_sigmas of the recent innovations' spread, and at least outlier_gate_m) is a stroke that
@@ -29,7 +46,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -39,6 +56,7 @@ from ttbot.strategy.dwa import DwaEstimator, DwaSettings, Estimate
 from ttbot.strategy.memory import Memory, ReturnRecord
 
 Law = Literal["none", "y", "xy", "full"]
+Follow = Literal["none", "level"]
 BASE_FEATURES = ("p_x", "p_z", "v_x", "v_y", "v_z", "target_x", "target_y")
 SPIN_FEATURES = ("w_x", "w_y", "w_z")
 CORRECTION_FEATURES = ("dv_x", "dv_y", "dv_z")
@@ -59,18 +77,20 @@ class LearningConfig:
     k_vz: float = param(0.5, ge=0.0, le=5.0)  # the vertical share of the xy law
     k_full: float = param(1.0, ge=0.0, le=2.0)  # gain of the full law
     min_confidence: float = param(0.2, ge=0.0, le=1.0)  # below this, no compensation
-    use_spin: bool = False  # add the tracker's spin estimate to q
-    use_correction: bool = True  # add the correction dV_out to q: the residual depends on the stroke
+    use_spin: bool = True  # add the spin estimate the planner used to q (zeros when it plans spinless)
+    use_correction: bool = False  # add the correction dV_out to q: the residual depends on the stroke
     memory_file: str = "learning/memory.sqlite"  # SQLite file, relative to paths.data_dir
     estimator_order: int = param(1, ge=0, le=1)  # 0: DWA (paper); 1: locally weighted linear
     bandwidth: Literal["knn", "fixed"] = "knn"  # "knn": factor * k-th neighbour distance; "fixed": fixed_radius
-    k_neighbours: int = param(60, ge=1, le=10_000)  # k of the "knn" bandwidth
+    k_neighbours: int = param(240, ge=1, le=10_000)  # k of the "knn" bandwidth
     bandwidth_factor: float = param(1.5, gt=1.0, le=10.0)  # the "knn" bandwidth is this times the k-th distance
     fixed_radius: float = param(1.5, gt=0.0)  # in standardised units
     fallback: Literal["zero", "global_mean"] = "zero"  # no neighbour in the kernel: "zero" | "global_mean"
     confidence_half: float = param(5.0, gt=0.0)  # effective neighbours at confidence 1/2
     ridge: float = param(0.05, ge=0.0)  # regularisation of the local slopes
-    half_life_returns: float = param(150.0, ge=0.0)  # older records weigh less (0: never forget)
+    half_life_returns: float = param(500.0, ge=0.0)  # older records weigh less (0: never forget)
+    follow: Follow = "level"  # "level": the estimate adds a landing bias tracked on the innovations; "none"
+    level_gain: float = param(0.1, gt=0.0, le=1.0)  # K of the level: the share of each innovation it takes up
     max_residual_m: float = param(1.0, gt=0.0, le=2.0)  # a record whose landing residual is larger is not learned from
     outlier_gate_m: float = param(
         0.12, ge=0.0, le=1.0
@@ -128,9 +148,12 @@ class Learner:
         self._weights = np.array(cfg.feature_weights)[pick]
         self._floor = np.array(cfg.feature_floor)[pick]
         self.outliers = 0  # records not learned from: residuals far off a confident estimate
+        self.level = np.zeros(2)  # the landing bias (x, y) common to every query [m]
         self._slips_in_row = 0
         self._innovations: deque[float] = deque(maxlen=INNOVATION_WINDOW)  # |residual - estimate| [m]
         self.rebuild()
+        if cfg.follow == "level" and len(memory):
+            self.level = memory.column("level_x", "level_y")[-1].copy()
 
     def rebuild(self) -> None:
         """Re-standardise the features on the whole memory and rebuild the estimator."""
@@ -138,7 +161,10 @@ class Learner:
         spread = x.std(axis=0) if len(x) > 1 else np.zeros(len(self.names))
         with np.errstate(divide="ignore"):
             scale = np.maximum(spread, self._floor) / self._weights  # weight 0: scale inf, ignored
-        self.estimator = DwaEstimator(x, self.memory.column("residual_x", "residual_y"), scale, self.cfg.settings())
+        residuals = self.memory.column("residual_x", "residual_y")
+        if self.cfg.follow == "level":  # the memory learns what the level did not take up
+            residuals = residuals - self.memory.column("level_x", "level_y")
+        self.estimator = DwaEstimator(x, residuals, scale, self.cfg.settings())
         self._built_at = len(self.memory)
 
     def add(self, record: ReturnRecord) -> bool:
@@ -148,23 +174,30 @@ class Learner:
             self.memory.refused += 1
             return False
         q = query(record.p_rein, record.v_rein, record.w_rein, record.target_xy, record.dv_out, self.cfg)
-        if self._slip(q, record.residual_xy):
+        est = self.estimate(q)
+        if self._slip(est, record.residual_xy):
             self.outliers += 1
             return False
-        self.memory.add(record)
-        self.estimator.add(q, record.residual_xy)
+        self.memory.add(replace(record, level_xy=self.level.copy()))
+        self.estimator.add(q, record.residual_xy - self.level)
+        if self.cfg.follow == "level":
+            # local level model (Harvey 1989): b <- b + K (dP - (dP^(q) + b)), est.dp holding dP^(q) + b
+            self.level = self.level + self.cfg.level_gain * (record.residual_xy - est.dp)
         if len(self.memory) >= 2 * max(self._built_at, 16):  # the spread is worth re-measuring
             self.rebuild()
         return True
 
     def estimate(self, q: np.ndarray) -> Estimate:
-        return self.estimator.estimate(q)
+        """The memory's estimate at q plus the level."""
+        est = self.estimator.estimate(q)
+        if self.cfg.follow != "level":
+            return est
+        return Estimate(est.dp + self.level, est.confidence, est.neighbours)
 
-    def _slip(self, q: np.ndarray, residual_xy: np.ndarray) -> bool:
+    def _slip(self, est: Estimate, residual_xy: np.ndarray) -> bool:
         cfg = self.cfg
         if cfg.outlier_gate_m <= 0.0:
             return False
-        est = self.estimator.estimate(q)
         if est.confidence < cfg.min_confidence:
             self._slips_in_row = 0
             return False

@@ -27,7 +27,7 @@ import os
 import sqlite3
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import islice
 from pathlib import Path
 
@@ -57,6 +57,8 @@ COLUMNS = (
     "landed_y",
     "residual_x",
     "residual_y",
+    "level_x",
+    "level_y",
 )
 PENDING_MAX = 10_000  # unwritten records kept while the disk is full (~2 MB): hours of play
 WRITE_CHUNK = 256  # unwritten records written in one transaction (one fsync, a few ms)
@@ -78,6 +80,8 @@ class ReturnRecord:
     dv_out: np.ndarray  # the learned correction included in v_out (3) [m/s]
     landed_xy: np.ndarray  # observed landing point (2) [m]
     residual_xy: np.ndarray  # observed minus nominal landing for v_out (2) [m]
+    # the learner's level when the record was learned (2) [m]: the memory holds residual - level
+    level_xy: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
     def row(self) -> tuple[float, ...]:
         return (
@@ -91,6 +95,7 @@ class ReturnRecord:
             *self.dv_out,
             *self.landed_xy,
             *self.residual_xy,
+            *self.level_xy,
         )
 
 
@@ -114,9 +119,10 @@ class RecordBounds:
             ok = np.all(np.isfinite(rows), axis=1)
             ok &= (col["landed_y"] > 0.0) & (col["landed_y"] <= self.half_length_m + self.margin_m)
             ok &= np.abs(col["landed_x"]) <= self.half_width_m + self.margin_m
-            ok &= (np.abs(col["residual_x"]) <= self.max_residual_m) & (
-                np.abs(col["residual_y"]) <= self.max_residual_m
-            )
+            for a in "xy":
+                ok &= (np.abs(col[f"residual_{a}"]) <= self.max_residual_m) & (
+                    np.abs(col[f"level_{a}"]) <= self.max_residual_m
+                )
             ok &= (np.abs(col["target_x"]) <= self.half_width_m) & (np.abs(col["target_y"]) <= self.half_length_m)
             for group, largest in (
                 ("v", self.max_speed_mps),
@@ -165,6 +171,8 @@ class Memory:
             db.execute("PRAGMA journal_mode=WAL")
             db.execute("PRAGMA synchronous=FULL")
             db.execute(SCHEMA)
+            for name in set(COLUMNS) - _stored_columns(db):  # a file from before the column: its records had none
+                db.execute(f"ALTER TABLE returns ADD COLUMN {name} REAL NOT NULL DEFAULT 0.0")
             return db, db.execute(f"SELECT {', '.join(COLUMNS)} FROM returns ORDER BY id").fetchall()
         except sqlite3.Error:
             db.close()
@@ -317,10 +325,12 @@ def _readable_rows(path: str) -> list:
     except sqlite3.Error:
         return rows
     try:
+        stored = _stored_columns(db)
+        select = ", ".join(c if c in stored else "0.0" for c in COLUMNS)  # columns added since: 0
         last = -1
         while True:
             batch = db.execute(
-                f"SELECT id, {', '.join(COLUMNS)} FROM returns WHERE id > ? ORDER BY id LIMIT 256", (last,)
+                f"SELECT id, {select} FROM returns WHERE id > ? ORDER BY id LIMIT 256", (last,)
             ).fetchall()
             if not batch:
                 break
@@ -331,3 +341,8 @@ def _readable_rows(path: str) -> list:
     finally:
         db.close()
     return rows
+
+
+def _stored_columns(db: sqlite3.Connection) -> set[str]:
+    """The columns of the returns table in db (none if it has none)."""
+    return {row[1] for row in db.execute("PRAGMA table_info(returns)")}

@@ -31,11 +31,25 @@ def test_xy_and_full_compensation_remove_the_bias(paper):
         assert paper["conditions"][law]["mean_error"] <= 0.02  # paper, xy: 0.0338 m
 
 
-def test_full_compensation_also_shrinks_the_spread_towards_the_noise_floor(paper):
+def test_full_compensation_also_shrinks_the_spread_towards_the_floors(paper):
     full, none = paper["conditions"]["full"], paper["conditions"]["none"]
-    assert full["std_y"] <= 0.7 * none["std_y"]
-    assert full["std_y"] <= 1.25 * paper["floor_std_y"]
+    assert full["std_y"] <= 0.7 * none["std_y"]  # the paper's target (2026-12-24: 0.65)
+    assert full["std_y"] <= 1.25 * paper["model_floor_std_y"]
     assert full["hit_rate"] >= 0.98
+
+
+def test_the_noise_floor_is_below_everything_learning_reaches(paper):
+    """The noise floor plans on the true ball and the world's physics: no condition beats it."""
+    noise = paper["noise_floor_std_y"]
+    assert noise < paper["model_floor_std_y"]
+    for regime in (paper["conditions"], paper["spin_seen"]):
+        assert all(row["std_y"] > noise for row in regime.values())
+
+
+def test_with_the_spin_seen_full_compensation_still_shrinks_the_spread(paper):
+    seen = paper["spin_seen"]
+    assert seen["full"]["std_y"] <= 0.9 * seen["none"]["std_y"]  # 2026-12-24: 0.84, at the model floor's 0.058 m
+    assert seen["full"]["mean_error"] <= 0.02
 
 
 def test_every_condition_ran_its_returns(paper):
@@ -56,10 +70,15 @@ def test_experiment_command_prints_the_table_and_json(capsys, tmp_path):
     assert main(args) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     summary = json.loads(lines[-1])
-    assert set(summary) == {"floor_std_y", "conditions"}
+    assert set(summary) == {"noise_floor_std_y", "model_floor_std_y", "conditions", "spin_seen"}
     assert set(summary["conditions"]["full"]) == {"n", "mean_y", "std_y", "mean_error", "hit_rate"}
     assert any(line.startswith("full ") for line in lines)
-    assert {p.name for p in tmp_path.iterdir()} == {"landing_none.png", "landing_full.png", "error_surface.png"}
+    assert {p.name for p in tmp_path.iterdir()} == {
+        "landing_none.png",
+        "landing_full.png",
+        "error_surface.png",
+        "spread.png",
+    }
 
 
 @pytest.mark.usefixtures("shared_data")

@@ -28,10 +28,11 @@ def test_drawn_worlds_stay_in_the_ranges_and_differ(cfg):
 
 
 def test_the_targets_are_the_issues():
-    def summary(xy_err, full_err, full_std, none_std, floor, hits) -> dict:
+    def summary(xy_err, full_err, full_std, none_std, noise, model, hits) -> dict:
         row = {"n": 300, "mean_y": 1.6, "std_y": 0.1, "mean_error": 0.0, "hit_rate": 1.0}
         return {
-            "floor_std_y": floor,
+            "noise_floor_std_y": noise,
+            "model_floor_std_y": model,
             "conditions": {
                 "none": {**row, "std_y": none_std},
                 "xy": {**row, "mean_error": xy_err},
@@ -39,13 +40,25 @@ def test_the_targets_are_the_issues():
             },
         }
 
-    met = check_targets(summary(np.float64(0.01), 0.01, 0.09, 0.15, 0.08, 0.99))
+    met = check_targets(summary(np.float64(0.01), 0.01, 0.09, 0.15, 0.05, 0.08, 0.99))
     assert all(met.values()) and json.dumps(met)  # numpy figures in, plain bools out
-    missed = check_targets(summary(0.03, 0.01, 0.11, 0.15, 0.08, 0.97))
+    missed = check_targets(summary(0.03, 0.01, 0.11, 0.15, 0.05, 0.08, 0.97))
     assert missed == {
         "xy_mean_error": False,
         "full_mean_error": True,
         "full_std_vs_none": False,
-        "full_std_vs_floor": False,
+        "full_std_vs_model_floor": False,
         "full_hit_rate": False,
     }
+
+
+def test_the_spread_target_counts_only_where_none_is_well_above_the_noise_floor():
+    row = {"n": 300, "mean_y": 1.6, "std_y": 0.1, "mean_error": 0.0, "hit_rate": 1.0}
+    near_noise = {
+        "noise_floor_std_y": 0.05,
+        "model_floor_std_y": 0.06,
+        "conditions": {"none": {**row, "std_y": 0.06}, "xy": row, "full": {**row, "std_y": 0.058}},
+    }
+    assert check_targets(near_noise)["full_std_vs_none"]  # 0.06 < 1.3 x 0.05: nothing much to learn
+    far_above = {**near_noise, "noise_floor_std_y": 0.03}
+    assert not check_targets(far_above)["full_std_vs_none"]  # 0.058 > 0.7 x 0.06

@@ -133,3 +133,62 @@ def test_in_a_noisier_world_the_slip_gate_widens_with_the_innovations(cfg):
         outliers = learner.outliers
         learner.add(replace(record(70), residual_xy=np.array([0.01, 0.25 - 0.30])))
         assert (learner.outliers > outliers) == slip
+
+
+def test_the_level_takes_up_a_step_in_the_world_long_before_the_neighbours_do(cfg):
+    """A racket swap moves every landing 6 cm: for hundreds of returns most of a query's nearest
+    records are old ones, whatever their recency weight; the level follows within tens of returns."""
+    q = np.array([0.1, 0.3, 0.0, -5.0, 1.0, 0.0, 0.45, 0.0, 0.0, 0.0])
+    errors = {}
+    for follow in ("level", "none"):
+        learner = Learner(Memory(":memory:"), replace(cfg.strategy.learning, follow=follow))
+        rng = np.random.default_rng(3)
+        for i in range(460):
+            shift = 0.06 if i >= 400 else 0.0
+            base = record(i)
+            learner.add(
+                replace(
+                    base,
+                    v_rein=base.v_rein + rng.normal(0.0, 0.5, 3),
+                    residual_xy=np.array([0.01, 0.25 + shift]) + rng.normal(0.0, 0.02, 2),
+                )
+            )
+        errors[follow] = abs(learner.estimate(q).dp[1] - 0.31)
+    assert errors["level"] < 0.01 < 0.02 < errors["none"]
+
+
+def test_in_a_steady_world_the_level_costs_the_estimates_little(cfg):
+    """Residuals that depend on the incoming speed, in 3 cm noise: the estimates with the level are
+    about as close to the truth as without (the level's own noise, 0.16 sigma)."""
+    rms = {}
+    for follow in ("level", "none"):
+        learner = Learner(Memory(":memory:"), replace(cfg.strategy.learning, follow=follow))
+        rng = np.random.default_rng(5)
+        errors = []
+        for i in range(400):
+            base = record(i)
+            v = base.v_rein + rng.normal(0.0, 0.5, 3)
+            truth = 0.1 * (v[1] + 5.0)
+            if i >= 200:
+                q = np.array([0.1, 0.3, *v, 0.0, 0.45, 0.0, 0.0, 0.0])
+                errors.append(learner.estimate(q).dp[1] - truth)
+            learner.add(replace(base, v_rein=v, residual_xy=np.array([0.0, truth]) + rng.normal(0.0, 0.03, 2)))
+        rms[follow] = float(np.sqrt(np.mean(np.square(errors))))
+    assert rms["level"] <= 1.3 * rms["none"] + 0.002
+
+
+def test_a_restarted_learner_goes_on_from_the_level_and_the_same_estimates(cfg, tmp_path):
+    path = tmp_path / "m.sqlite"
+    learner = Learner(Memory(path), cfg.strategy.learning)
+    rng = np.random.default_rng(8)
+    for i in range(120):
+        base = record(i)
+        shift = 0.05 if i >= 80 else 0.0
+        learner.add(replace(base, v_rein=base.v_rein + rng.normal(0.0, 0.5, 3), residual_xy=np.array([0.0, shift])))
+    q = np.array([0.1, 0.3, 0.0, -5.0, 1.0, 0.0, 0.45, 0.0, 0.0, 0.0])
+    before, level = learner.estimate(q).dp, learner.level.copy()
+    learner.memory.close()
+    again = Learner(Memory(path), cfg.strategy.learning)
+    assert abs(level[1]) > 0.01  # the step is still partly in the level
+    assert again.level == pytest.approx(level, abs=0.01 * abs(level[1]) + 1e-9)
+    assert again.estimate(q).dp == pytest.approx(before, abs=0.003)

@@ -8,11 +8,12 @@ import sqlite3
 import subprocess
 import sys
 import textwrap
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from ttbot.strategy.memory import Memory, ReturnRecord
+from ttbot.strategy.memory import COLUMNS, Memory, ReturnRecord
 
 
 def record(i: int) -> ReturnRecord:
@@ -76,3 +77,23 @@ def test_a_killed_writer_loses_no_record_it_reported_as_stored(tmp_path):
     proc.wait(timeout=10)
     stored = {int(r[0]) for r in sqlite3.connect(path).execute("SELECT id FROM returns")}
     assert set(reported) <= stored
+
+
+def test_a_memory_written_before_the_level_columns_is_read_and_extended(tmp_path):
+    """A file without level_x, level_y (older releases): its records read back with level 0, and
+    new records are written with their level."""
+    path = tmp_path / "old.sqlite"
+    old_columns = [c for c in COLUMNS if not c.startswith("level_")]
+    db = sqlite3.connect(path)
+    db.execute(f"CREATE TABLE returns (id INTEGER PRIMARY KEY, {', '.join(c + ' REAL NOT NULL' for c in old_columns)})")
+    row = record(0).row()[: len(old_columns)]
+    db.execute(f"INSERT INTO returns ({', '.join(old_columns)}) VALUES ({', '.join('?' * len(old_columns))})", row)
+    db.commit()
+    db.close()
+    memory = Memory(path)
+    assert len(memory) == 1 and memory.column("level_x", "level_y")[0] == pytest.approx([0.0, 0.0])
+    memory.add(replace(record(1), level_xy=np.array([0.01, -0.02])))
+    memory.close()
+    again = Memory(path)
+    assert again.column("level_x", "level_y") == pytest.approx(np.array([[0.0, 0.0], [0.01, -0.02]]))
+    assert again.column("residual_y")[:, 0] == pytest.approx([0.25, 0.251])
