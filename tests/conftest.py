@@ -74,6 +74,7 @@ ALONE = {
     "services/test_transport.py::test_a_timer_tick_is_one_wake_up_of_the_loop_and_never_early",
     # the automatic reset's wait, in the test loop's real-time cycles
     "services/test_arm_faults.py::test_a_lapsed_lease_clears_soon_after_the_fsm_is_back_and_the_arm_stands",
+    "services/test_arm_faults.py::test_a_lost_heartbeat_that_comes_back_clears_by_the_automatic_rule",
 }
 
 
