@@ -73,4 +73,4 @@ def test_after_a_racket_swap_the_level_brings_the_landing_back_and_a_memory_that
         after = play_change(cfg, balls, "racket swap")[1]
         late = after[50:]
         errors[name] = abs(float(np.nanmean(late)))
-    assert errors["level"] < 0.02 < 0.035 < errors["never"]  # 2026-12-24: 0.4 cm and 4.7 cm
+    assert errors["level"] < 0.02 < 0.035 < errors["never"]  # a memory that never forgets stays off

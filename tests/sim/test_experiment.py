@@ -33,7 +33,7 @@ def test_xy_and_full_compensation_remove_the_bias(paper):
 
 def test_full_compensation_also_shrinks_the_spread_towards_the_floors(paper):
     full, none = paper["conditions"]["full"], paper["conditions"]["none"]
-    assert full["std_y"] <= 0.7 * none["std_y"]  # the paper's target (2026-12-24: 0.65)
+    assert full["std_y"] <= 0.7 * none["std_y"]  # the paper's target
     assert full["std_y"] <= 1.25 * paper["model_floor_std_y"]
     assert full["hit_rate"] >= 0.98
 
@@ -48,7 +48,7 @@ def test_the_noise_floor_is_below_everything_learning_reaches(paper):
 
 def test_with_the_spin_seen_full_compensation_still_shrinks_the_spread(paper):
     seen = paper["spin_seen"]
-    assert seen["full"]["std_y"] <= 0.9 * seen["none"]["std_y"]  # 2026-12-24: 0.84, at the model floor's 0.058 m
+    assert seen["full"]["std_y"] <= 0.9 * seen["none"]["std_y"]  # the tracker's error is unlearnable
     assert seen["full"]["mean_error"] <= 0.02
 
 

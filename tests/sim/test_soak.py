@@ -42,7 +42,7 @@ def test_a_fault_whose_cause_never_ended_or_after_which_no_hit_came_is_not_back_
 
 
 def test_a_contact_while_the_fsm_recovers_is_not_the_return_that_ends_a_faults_window():
-    """The 2026-12-24 hour: the arm stopped 1 s, the fsm in fault, then recovering; the racket
+    """The arm stopped 1 s, the fsm in fault, then recovering; the racket
     touched the ball on its way (a weak hit, then the ball bounced on the robot's half): that
     ball is the fault's, and the fault's cost runs to the next return the fsm struck."""
     events = [
