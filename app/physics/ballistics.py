@@ -9,18 +9,22 @@ once, then Broyden updates: the flow map is smooth and nearly linear in v_out). 
 T is the root of clearance(T) = margin (Brent). The landing point's Jacobian with respect to
 v_out follows from the fixed-T Jacobian, correcting for the change of the landing time:
     dP_xy/dv = J_xy - v_xy (J_z / v_z)        (at the contact: dz = v_z dT + J_z dv = 0, a level table)
+The Newton-Broyden iteration runs on floats (newton3.py: numpy's per-call cost on (3,) arrays
+was a fifth of a plan), and a cold shot's differences reuse the rollout at the first guess.
 """
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import brentq
 
 from ttbot.errors import PlanningRefusal
-from ttbot.physics.flight import IX, IY, IZ, Coefficients, Gap, event_time, rk4_step
+from ttbot.physics.flight import IX, IY, IZ, Coefficients, Gap, event_time, rk4_path, rk4_step
 from ttbot.physics.model import PhysicsParams
+from ttbot.physics.newton3 import Vec3, fd_jacobian, newton_broyden
 from ttbot.physics.table import contact_z, on_table, surface_z
 
 FD_STEP_MPS = 1e-5  # finite-difference step of the shooting Jacobian [m/s]
@@ -49,58 +53,49 @@ class ReturnSolution:
     j3: np.ndarray  # (3, 3) derivative of the position at the flight time with respect to v_out
 
 
-def _rollout(p0: np.ndarray, v0: np.ndarray, w0: np.ndarray, duration_s: float, physics: PhysicsParams):
+def _rollout(p0: np.ndarray, v0: Vec3, w0: np.ndarray, duration_s: float, physics: PhysicsParams):
     """Free flight for exactly duration_s; returns (final components, height of the centre over
     the table's surface as it crosses the net's plane y = 0)."""
     c = Coefficients.of(physics.ball)
     n = max(1, int(np.ceil(duration_s / physics.integration.dt_s - 1e-9)))
     h = duration_s / n
-    s = (*map(float, p0), *map(float, v0), *map(float, w0))
+    path = rk4_path((*map(float, p0), *v0, *map(float, w0)), h, n, c)
     z_net = np.nan
-    for _ in range(n):
-        s1 = rk4_step(s, h, c)
+    for s, s1 in itertools.pairwise(path):
         if s[IY] * s1[IY] < 0.0 or (s1[IY] == 0.0 and s[IY] != 0.0):
             tau = event_time(s, s1, h, NET_PLANE)
             at_net = rk4_step(s, tau, c)
             z_net = at_net[IZ] - surface_z(at_net[IX], 0.0, physics.table)
-        s = s1
-    return s, z_net
-
-
-def _flow(p0, v0, w0, T, physics) -> np.ndarray:
-    return np.array(_rollout(p0, v0, w0, T, physics)[0][:3])
-
-
-def _jacobian(p0, v0, w0, T, physics, base: np.ndarray | None = None) -> np.ndarray:
-    """Finite-difference derivative of the position at T with respect to v0 (base: the flow at v0)."""
-    base = _flow(p0, v0, w0, T, physics) if base is None else base
-    cols = []
-    for k in range(3):
-        dv = np.zeros(3)
-        dv[k] = FD_STEP_MPS
-        cols.append((_flow(p0, v0 + dv, w0, T, physics) - base) / FD_STEP_MPS)
-    return np.stack(cols, axis=1)
+    return path[-1], z_net
 
 
 def _shoot(p0, w0, target, T, physics, guess=None, jac=None):
     """v_out reaching `target` at time T, the (Broyden-updated) fixed-T Jacobian there, and the
     rollout of v_out (final components, height at the net) so that no caller repeats it."""
     g = np.array([0.0, 0.0, -physics.ball.gravity_mps2])
-    v = (target - p0 - 0.5 * g * T * T) / T if guess is None else np.array(guess, float)
-    jac = _jacobian(p0, v, w0, T, physics) if jac is None else np.array(jac, float)
-    flight = _rollout(p0, v, w0, T, physics)
-    miss = np.array(flight[0][:3]) - target
-    for _ in range(SHOOT_MAX_ITER):
-        if np.max(np.abs(miss)) < SHOOT_TOL_M:
-            return v, jac, flight
-        step = -np.linalg.solve(jac, miss)
-        v = v + step
+    v = (target - p0 - 0.5 * g * T * T) / T if guess is None else guess
+    tx, ty, tz = map(float, target)
+
+    def miss(v: Vec3):
         flight = _rollout(p0, v, w0, T, physics)
-        new_miss = np.array(flight[0][:3]) - target
-        # Broyden's update keeps the Jacobian true along the step taken: superlinear convergence
-        jac += np.outer(new_miss - miss - jac @ step, step) / (step @ step)
-        miss = new_miss
-    raise PlanningRefusal("no_solution", f"shooting did not converge for flight time {T:.3f} s")
+        s = flight[0]
+        return (s[0] - tx, s[1] - ty, s[2] - tz), flight
+
+    jac_f = None if jac is None else tuple(map(tuple, np.asarray(jac, float).tolist()))
+    found = newton_broyden(miss, tuple(map(float, v)), jac_f, SHOOT_TOL_M, SHOOT_MAX_ITER, FD_STEP_MPS)  # type: ignore[arg-type]
+    if found is None:
+        raise PlanningRefusal("no_solution", f"shooting did not converge for flight time {T:.3f} s")
+    v, _, flight, jac = found
+    return np.array(v), np.array(jac), flight
+
+
+def _jacobian(p0, v0, w0, T, physics, base: np.ndarray) -> np.ndarray:
+    """Finite-difference derivative of the position at T with respect to v0 (base: the position at v0)."""
+
+    def position(v: Vec3):
+        return _rollout(p0, v, w0, T, physics)[0][:3], None
+
+    return np.array(fd_jacobian(position, tuple(map(float, v0)), tuple(map(float, base)), FD_STEP_MPS))  # type: ignore[arg-type]
 
 
 def _solution(p0, w0, v0, T, physics, j3, flight) -> ReturnSolution:

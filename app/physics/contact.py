@@ -66,12 +66,26 @@ def impact(
 def _impact_one(v, w, n, v_plane, e: float, friction: float, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
     """impact() for one ball: the same equations in plain floats instead of array masks (the
     planner's root finding calls it thousands of times a second: several times faster this way)."""
-    nx, ny, nz = map(float, n)
-    ux, uy, uz = (float(a) - float(b) for a, b in zip(v, v_plane, strict=True))
+    v_f, w_f, n_f, plane_f = (tuple(map(float, a)) for a in (v, w, n, v_plane))
+    floats = impact_floats(v_f, w_f, n_f, plane_f, e, friction, radius_m)  # type: ignore[arg-type]
+    if floats is None:
+        return v, w
+    return np.array(floats[0]), np.array(floats[1])
+
+
+Vec3 = tuple[float, float, float]
+
+
+def impact_floats(
+    v: Vec3, w: Vec3, n: Vec3, v_plane: Vec3, e: float, friction: float, radius_m: float
+) -> tuple[Vec3, Vec3] | None:
+    """impact() on tuples of floats; None where the ball does not approach the plane (no impact)."""
+    nx, ny, nz = n
+    ux, uy, uz = v[0] - v_plane[0], v[1] - v_plane[1], v[2] - v_plane[2]
     u_n = ux * nx + uy * ny + uz * nz
     if u_n >= 0.0:
-        return v, w
-    wx, wy, wz = map(float, w)
+        return None
+    wx, wy, wz = w
     # v_T = u_t - r (w x n)
     tx = ux - u_n * nx - radius_m * (wy * nz - wz * ny)
     ty = uy - u_n * ny - radius_m * (wz * nx - wx * nz)
@@ -79,12 +93,9 @@ def _impact_one(v, w, n, v_plane, e: float, friction: float, radius_m: float) ->
     slip = math.sqrt(tx * tx + ty * ty + tz * tz)
     alpha = min(friction * (1.0 + e) * -u_n / slip, ROLLING_ALPHA) if slip > 0.0 else 0.0
     k = 1.5 * alpha / radius_m  # w' = w + k (n x v_T)
-    v_out = np.array(
-        [
-            ux - u_n * nx - alpha * tx - e * u_n * nx,
-            uy - u_n * ny - alpha * ty - e * u_n * ny,
-            uz - u_n * nz - alpha * tz - e * u_n * nz,
-        ]
+    v_out = (
+        ux - u_n * nx - alpha * tx - e * u_n * nx + v_plane[0],
+        uy - u_n * ny - alpha * ty - e * u_n * ny + v_plane[1],
+        uz - u_n * nz - alpha * tz - e * u_n * nz + v_plane[2],
     )
-    w_out = np.array([wx + k * (ny * tz - nz * ty), wy + k * (nz * tx - nx * tz), wz + k * (nx * ty - ny * tx)])
-    return v_out + v_plane, w_out
+    return v_out, (wx + k * (ny * tz - nz * ty), wy + k * (nz * tx - nx * tz), wz + k * (nx * ty - ny * tx))

@@ -12,6 +12,14 @@ measures it. k_m and S_half are fitted on recorded flights with measured spins (
 function steps one ball held in Python floats (fast for one ball: no numpy call overhead)
 and a batch held in numpy arrays of shape (N,). The spin equation is linear, so its RK4
 stages are scalar factors of w.
+
+`rk4_path` writes the stages out (no call of _acc, the coefficients out of the loop): a
+12-step rollout on floats in 44 us against 60 us through _acc (the same minute). Batching
+the planner's few rollouts in numpy does not pay: a step of rk4_step on arrays costs about
+135 us whatever N up to 100, against 5 us for one ball in floats, so numpy wins only from
+about 30 balls a step, and a plan's shots are chains of one or four (Newton, differences).
+A numba kernel of the same loop took 2.3 us a rollout (compiled in 1.2 s, import 0.4 s,
+210 MB of numba and llvmlite): not a dependency of the project (see the commit message).
 """
 
 from __future__ import annotations
@@ -61,32 +69,67 @@ def _acc(vx, vy, vz, wx, wy, wz, c: Coefficients):
 
 def rk4_step(s: Components, h, c: Coefficients) -> Components:
     """One classical RK4 step of length h [s] (a float, or an array matching the components)."""
-    x, y, z, vx, vy, vz, wx, wy, wz = s
-    a = c.k_w * h
+    return rk4_path(s, h, 1, c)[1]
+
+
+def rk4_path(s: Components, h, n: int, c: Coefficients) -> list[Components]:
+    """The states after 0, 1, ..., n classical RK4 steps of length h [s] from s.
+
+    _acc written out in each stage, the coefficients and the spin factors taken out of the
+    loop: on Python floats a step costs about 0.7 of four calls of _acc (the planner's shots
+    are rollouts of a dozen steps, thirty a plan); arrays step the same way.
+    """
+    k_d, k_m, k_w, g, r_s = c
+    a = k_w * h
     f2 = 1.0 - 0.5 * a
     f3 = 1.0 - 0.5 * a * f2
     f4 = 1.0 - a * f3
     hh = 0.5 * h
-    a1x, a1y, a1z = _acc(vx, vy, vz, wx, wy, wz, c)
-    v2x, v2y, v2z = vx + hh * a1x, vy + hh * a1y, vz + hh * a1z
-    a2x, a2y, a2z = _acc(v2x, v2y, v2z, wx * f2, wy * f2, wz * f2, c)
-    v3x, v3y, v3z = vx + hh * a2x, vy + hh * a2y, vz + hh * a2z
-    a3x, a3y, a3z = _acc(v3x, v3y, v3z, wx * f3, wy * f3, wz * f3, c)
-    v4x, v4y, v4z = vx + h * a3x, vy + h * a3y, vz + h * a3z
-    a4x, a4y, a4z = _acc(v4x, v4y, v4z, wx * f4, wy * f4, wz * f4, c)
     h6 = h / 6.0
     fw = 1.0 - a * (1.0 + 2.0 * f2 + 2.0 * f3 + f4) / 6.0
-    return (
-        x + h6 * (vx + 2.0 * (v2x + v3x) + v4x),
-        y + h6 * (vy + 2.0 * (v2y + v3y) + v4y),
-        z + h6 * (vz + 2.0 * (v2z + v3z) + v4z),
-        vx + h6 * (a1x + 2.0 * (a2x + a3x) + a4x),
-        vy + h6 * (a1y + 2.0 * (a2y + a3y) + a4y),
-        vz + h6 * (a1z + 2.0 * (a2z + a3z) + a4z),
-        wx * fw,
-        wy * fw,
-        wz * fw,
-    )
+    path = [s]
+    x, y, z, vx, vy, vz, wx, wy, wz = s
+    for _ in range(n):
+        # each stage: a = g - k_d |v| v + k_m (w x v) / (1 + S / S_half), lift_factor's form
+        sp2 = vx * vx + vy * vy + vz * vz
+        kv = -k_d * sp2**0.5
+        cx, cy, cz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
+        m = k_m / (1.0 + r_s * (cx * cx + cy * cy + cz * cz) ** 0.5 / (sp2 + TINY_SPEED2))
+        a1x, a1y, a1z = kv * vx + m * cx, kv * vy + m * cy, kv * vz + m * cz - g
+        v2x, v2y, v2z = vx + hh * a1x, vy + hh * a1y, vz + hh * a1z
+        ux, uy, uz = wx * f2, wy * f2, wz * f2
+        sp2 = v2x * v2x + v2y * v2y + v2z * v2z
+        kv = -k_d * sp2**0.5
+        cx, cy, cz = uy * v2z - uz * v2y, uz * v2x - ux * v2z, ux * v2y - uy * v2x
+        m = k_m / (1.0 + r_s * (cx * cx + cy * cy + cz * cz) ** 0.5 / (sp2 + TINY_SPEED2))
+        a2x, a2y, a2z = kv * v2x + m * cx, kv * v2y + m * cy, kv * v2z + m * cz - g
+        v3x, v3y, v3z = vx + hh * a2x, vy + hh * a2y, vz + hh * a2z
+        ux, uy, uz = wx * f3, wy * f3, wz * f3
+        sp2 = v3x * v3x + v3y * v3y + v3z * v3z
+        kv = -k_d * sp2**0.5
+        cx, cy, cz = uy * v3z - uz * v3y, uz * v3x - ux * v3z, ux * v3y - uy * v3x
+        m = k_m / (1.0 + r_s * (cx * cx + cy * cy + cz * cz) ** 0.5 / (sp2 + TINY_SPEED2))
+        a3x, a3y, a3z = kv * v3x + m * cx, kv * v3y + m * cy, kv * v3z + m * cz - g
+        v4x, v4y, v4z = vx + h * a3x, vy + h * a3y, vz + h * a3z
+        ux, uy, uz = wx * f4, wy * f4, wz * f4
+        sp2 = v4x * v4x + v4y * v4y + v4z * v4z
+        kv = -k_d * sp2**0.5
+        cx, cy, cz = uy * v4z - uz * v4y, uz * v4x - ux * v4z, ux * v4y - uy * v4x
+        m = k_m / (1.0 + r_s * (cx * cx + cy * cy + cz * cz) ** 0.5 / (sp2 + TINY_SPEED2))
+        a4x, a4y, a4z = kv * v4x + m * cx, kv * v4y + m * cy, kv * v4z + m * cz - g
+        x, y, z = (
+            x + h6 * (vx + 2.0 * (v2x + v3x) + v4x),
+            y + h6 * (vy + 2.0 * (v2y + v3y) + v4y),
+            z + h6 * (vz + 2.0 * (v2z + v3z) + v4z),
+        )
+        vx, vy, vz = (
+            vx + h6 * (a1x + 2.0 * (a2x + a3x) + a4x),
+            vy + h6 * (a1y + 2.0 * (a2y + a3y) + a4y),
+            vz + h6 * (a1z + 2.0 * (a2z + a3z) + a4z),
+        )
+        wx, wy, wz = wx * fw, wy * fw, wz * fw
+        path.append((x, y, z, vx, vy, vz, wx, wy, wz))
+    return path
 
 
 class Gap(NamedTuple):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 import itertools
 from dataclasses import dataclass, field
 
@@ -71,6 +72,20 @@ class RacketParams:
         """Restitution at the given normal impact speed(s) [m/s]."""
         speeds, values = zip(*self.restitution_table, strict=True)
         return np.interp(normal_speed_mps, speeds, values)
+
+    def restitution_at(self, normal_speed_mps: float) -> float:
+        """restitution() of one speed in floats: np.interp's formula without its per-call cost
+        (the racket solver asks for it at every impact it tries)."""
+        table = self.restitution_table
+        if normal_speed_mps >= table[-1][0]:
+            return table[-1][1]
+        if normal_speed_mps < table[0][0]:
+            return table[0][1]
+        j = bisect.bisect_right(table, normal_speed_mps, key=lambda point: point[0]) - 1
+        (s0, e0), (s1, e1) = table[j], table[j + 1]
+        if s0 == normal_speed_mps:
+            return e0
+        return (e1 - e0) / (s1 - s0) * (normal_speed_mps - s0) + e0
 
 
 @dataclass(frozen=True)

@@ -10,14 +10,19 @@ the three components of the wanted outgoing velocity.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import root
 
 from ttbot.errors import PlanningRefusal
-from ttbot.physics.contact import impact
+from ttbot.physics.contact import impact, impact_floats
 from ttbot.physics.model import BallParams, RacketParams
+from ttbot.physics.newton3 import Vec3, newton_broyden
+
+NEWTON_ITERATIONS = 8  # Newton-Broyden steps before starting afresh (then scipy's hybrid method)
+FD_STEP = 1e-7  # finite-difference step of the unknowns (normal offsets, speed [m/s])
 
 
 @dataclass(frozen=True)
@@ -89,56 +94,44 @@ def solve_racket(
         n_ref, (t1, t2), x0, jac0 = guess.n_ref, guess.basis, guess.x, guess.jac
     else:
         n_ref = dv / norm
-        e = float(params.restitution(norm / 2.0))
+        e = params.restitution_at(norm / 2.0)
         for _ in range(3):  # e depends on the normal speed |u_n| = |dv| / (1 + e)
-            e = float(params.restitution(norm / (1.0 + e)))
+            e = params.restitution_at(norm / (1.0 + e))
         (t1, t2), x0, jac0 = _tangent_basis(n_ref), np.array([0.0, 0.0, float(v_in @ n_ref) + norm / (1.0 + e)]), None
 
-    def command(x: np.ndarray) -> RacketCommand:
-        n = n_ref + x[0] * t1 + x[1] * t2
-        n = n / np.linalg.norm(n)
-        return RacketCommand(normal=n, velocity=x[2] * n)
+    n0, n1, n2 = map(float, n_ref)
+    t10, t11, t12 = map(float, t1)
+    t20, t21, t22 = map(float, t2)
+    v_in_f, w_in_f, v_out_f = tuple(map(float, v_in)), tuple(map(float, w_in)), tuple(map(float, v_out))
+    friction, radius = params.friction, ball.radius_m
 
-    def outgoing(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        v, w = hit(v_in, w_in, command(x), params, ball)
-        return v - v_out, w
+    def normal(x: Vec3) -> Vec3:
+        nx, ny, nz = n0 + x[0] * t10 + x[1] * t20, n1 + x[0] * t11 + x[1] * t21, n2 + x[0] * t12 + x[1] * t22
+        norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+        return (nx / norm, ny / norm, nz / norm)
 
-    found = _newton_broyden(outgoing, x0, tol_mps, jac0)
+    def outgoing(x: Vec3) -> tuple[Vec3, Vec3]:
+        """hit() of the racket x in floats: (v - v_out, w) of the ball leaving it."""
+        n = normal(x)
+        s = x[2]
+        v_racket = (s * n[0], s * n[1], s * n[2])
+        u_n = (v_in_f[0] - v_racket[0]) * n[0] + (v_in_f[1] - v_racket[1]) * n[1] + (v_in_f[2] - v_racket[2]) * n[2]
+        out = impact_floats(v_in_f, w_in_f, n, v_racket, params.restitution_at(abs(u_n)), friction, radius)
+        v, w = (v_in_f, w_in_f) if out is None else out
+        return (v[0] - v_out_f[0], v[1] - v_out_f[1], v[2] - v_out_f[2]), w
+
+    jac0_f = None if jac0 is None else tuple(map(tuple, np.asarray(jac0, float).tolist()))
+    x0_f = tuple(map(float, x0))
+    found = newton_broyden(outgoing, x0_f, jac0_f, 0.1 * tol_mps, NEWTON_ITERATIONS, FD_STEP)  # type: ignore[arg-type]
     if found is None and jac0 is not None:
-        found = _newton_broyden(outgoing, x0, tol_mps, None)
+        found = newton_broyden(outgoing, x0_f, None, 0.1 * tol_mps, NEWTON_ITERATIONS, FD_STEP)  # type: ignore[arg-type]
     if found is None:
-        x = root(lambda x: outgoing(x)[0], x0, method="hybr", options={"xtol": 1e-13}).x
-        found = x, *outgoing(x), None
+        x = root(lambda x: outgoing(tuple(x))[0], x0, method="hybr", options={"xtol": 1e-13}).x
+        found = tuple(map(float, x)), *outgoing(tuple(x)), None
     x, miss, w_out, jac = found
-    cmd = command(x)
-    if float(np.max(np.abs(miss))) > tol_mps or float((v_in - cmd.velocity) @ cmd.normal) >= 0.0:
+    n = np.array(normal(x))
+    cmd = RacketCommand(normal=n, velocity=x[2] * n)
+    if max(map(abs, miss)) > tol_mps or float((v_in - cmd.velocity) @ cmd.normal) >= 0.0:
         detail = f"no racket motion gives v_out (miss {np.linalg.norm(miss):.3g} m/s)"
         raise PlanningRefusal("racket_unsolvable", detail)
-    return RacketFit(cmd, w_out, n_ref, (t1, t2), x, jac)
-
-
-def _newton_broyden(outgoing, x: np.ndarray, tol: float, jac: np.ndarray | None, iterations: int = 8):
-    """Newton steps on outgoing(x) = (residual, spin) with a Jacobian (finite differences when
-    jac is None) kept up to date by Broyden's update; (x, residual, spin, Jacobian) when they
-    converge, else None (the caller starts afresh or falls back to scipy's hybrid method)."""
-    r, w = outgoing(x)
-    if jac is None:
-        jac = np.empty((3, 3))
-        for k in range(3):
-            dx = np.zeros(3)
-            dx[k] = 1e-7
-            jac[:, k] = (outgoing(x + dx)[0] - r) / 1e-7
-    else:
-        jac = np.array(jac, float)
-    for _ in range(iterations):
-        if np.max(np.abs(r)) < 0.1 * tol:
-            return x, r, w, jac
-        try:
-            step = -np.linalg.solve(jac, r)
-        except np.linalg.LinAlgError:  # a degenerate direction: let the caller start afresh
-            return None
-        x = x + step
-        r_new, w = outgoing(x)
-        jac += np.outer(r_new - r - jac @ step, step) / (step @ step)
-        r = r_new
-    return (x, r, w, jac) if np.max(np.abs(r)) < 0.1 * tol else None
+    return RacketFit(cmd, np.array(w_out), n_ref, (t1, t2), np.array(x), None if jac is None else np.array(jac))

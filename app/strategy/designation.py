@@ -8,6 +8,7 @@ farthest from where the opponent was last seen. In cooperative mode the target i
 
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass, field
 from typing import Literal
@@ -67,7 +68,14 @@ class IndexSchedule:
 
 def to_world(landing: Transform, yz: np.ndarray) -> np.ndarray:
     """A landing-frame table point (Y, Z) [m] in the world frame (x, y, z) [m]."""
-    return landing.to_world(np.array([0.0, yz[0], yz[1]]))
+    rotation_t, translation = _world_from(tuple(landing.translation_m), tuple(landing.rpy_deg))
+    return np.array([0.0, yz[0], yz[1]]) @ rotation_t + translation  # Transform.to_world's product
+
+
+@functools.lru_cache(maxsize=8)
+def _world_from(translation_m: tuple, rpy_deg: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """R^T and t of the landing frame, once a frame: scipy's rotation costs 50 us a call, twice a plan."""
+    return Transform(translation_m, rpy_deg).rotation.T, np.asarray(translation_m, float)
 
 
 def designate(

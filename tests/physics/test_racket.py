@@ -52,8 +52,8 @@ def test_a_warm_start_solves_a_nearby_problem_without_finite_differences(cfg, mo
     first = solve_racket(v_in, w_in, v_out, params, ball)
     nearby = v_out + np.array([0.01, -0.03, 0.02])
     calls = []
-    real_hit = racket_module.hit
-    monkeypatch.setattr(racket_module, "hit", lambda *a: calls.append(1) or real_hit(*a))
+    real_impact = racket_module.impact_floats  # the impacts the solver tries
+    monkeypatch.setattr(racket_module, "impact_floats", lambda *a: calls.append(1) or real_impact(*a))
     cold = solve_racket(v_in, w_in, nearby, params, ball)
     n_cold = len(calls)
     warm = solve_racket(v_in, w_in, nearby, params, ball, guess=first)
