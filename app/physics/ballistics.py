@@ -11,18 +11,21 @@ v_out follows from the fixed-T Jacobian, correcting for the change of the landin
     dP_xy/dv = J_xy - v_xy (J_z / v_z)        (at the contact: dz = v_z dT + J_z dv = 0, a level table)
 The Newton-Broyden iteration runs on floats (newton3.py: numpy's per-call cost on (3,) arrays
 was a fifth of a plan), and a cold shot's differences reuse the rollout at the first guess.
+A rollout keeps only its step across the net's plane; the height there is found for the
+accepted shot alone (Shot.net_height): of a cold plan's 24.5 rollouts 6.85 are accepted shots,
+and the 8-13 us of the crossing on each of the others was 7-12 % of a plan (the same bits).
 """
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.optimize import brentq
 
 from ttbot.errors import PlanningRefusal
-from ttbot.physics.flight import IX, IY, IZ, Coefficients, Gap, event_time, rk4_path, rk4_step
+from ttbot.physics.flight import IX, IZ, Coefficients, Gap, event_time, rk4_run, rk4_step
 from ttbot.physics.model import PhysicsParams
 from ttbot.physics.newton3 import Vec3, fd_jacobian, newton_broyden
 from ttbot.physics.table import contact_z, on_table, surface_z
@@ -53,31 +56,44 @@ class ReturnSolution:
     j3: np.ndarray  # (3, 3) derivative of the position at the flight time with respect to v_out
 
 
-def _rollout(p0: np.ndarray, v0: Vec3, w0: np.ndarray, duration_s: float, physics: PhysicsParams):
-    """Free flight for exactly duration_s; returns (final components, height of the centre over
-    the table's surface as it crosses the net's plane y = 0)."""
-    c = Coefficients.of(physics.ball)
-    n = max(1, int(np.ceil(duration_s / physics.integration.dt_s - 1e-9)))
-    h = duration_s / n
-    path = rk4_path((*map(float, p0), *v0, *map(float, w0)), h, n, c)
-    z_net = np.nan
-    for s, s1 in itertools.pairwise(path):
-        if s[IY] * s1[IY] < 0.0 or (s1[IY] == 0.0 and s[IY] != 0.0):
-            tau = event_time(s, s1, h, NET_PLANE)
-            at_net = rk4_step(s, tau, c)
-            z_net = at_net[IZ] - surface_z(at_net[IX], 0.0, physics.table)
-    return path[-1], z_net
+class Shot(NamedTuple):
+    """The floats a shot's rollouts share: hit point and outgoing spin, steps, coefficients."""
+
+    p0: tuple[float, float, float]
+    w0: tuple[float, float, float]
+    h: float  # step [s]: the flight time in n equal steps of at most dt
+    n: int
+    c: Coefficients
+
+    @staticmethod
+    def of(p0: np.ndarray, w0: np.ndarray, duration_s: float, physics: PhysicsParams) -> Shot:
+        n = max(1, int(np.ceil(duration_s / physics.integration.dt_s - 1e-9)))
+        return Shot(tuple(map(float, p0)), tuple(map(float, w0)), duration_s / n, n, Coefficients.of(physics.ball))  # type: ignore[arg-type]
+
+    def rollout(self, v0: Vec3, net: bool = True):
+        """Free flight of v0 for exactly the flight time: (final components, the ends of the
+        step that crosses the net's plane y = 0, or None; always None when not net)."""
+        return rk4_run((*self.p0, *v0, *self.w0), self.h, self.n, self.c, 0.0 if net else None)
+
+    def net_height(self, crossing, physics: PhysicsParams) -> float:
+        """Height of the centre over the table's surface as a rollout crosses the net's plane
+        (its crossing step from rollout; nan if it never does)."""
+        if crossing is None:
+            return np.nan
+        s, s1 = crossing
+        at_net = rk4_step(s, event_time(s, s1, self.h, NET_PLANE), self.c)
+        return at_net[IZ] - surface_z(at_net[IX], 0.0, physics.table)
 
 
-def _shoot(p0, w0, target, T, physics, guess=None, jac=None):
+def _shoot(shot: Shot, target, T, physics, guess=None, jac=None):
     """v_out reaching `target` at time T, the (Broyden-updated) fixed-T Jacobian there, and the
-    rollout of v_out (final components, height at the net) so that no caller repeats it."""
+    rollout of v_out (final components, net crossing step) so that no caller repeats it."""
     g = np.array([0.0, 0.0, -physics.ball.gravity_mps2])
-    v = (target - p0 - 0.5 * g * T * T) / T if guess is None else guess
+    v = (target - np.array(shot.p0) - 0.5 * g * T * T) / T if guess is None else guess
     tx, ty, tz = map(float, target)
 
     def miss(v: Vec3):
-        flight = _rollout(p0, v, w0, T, physics)
+        flight = shot.rollout(v)
         s = flight[0]
         return (s[0] - tx, s[1] - ty, s[2] - tz), flight
 
@@ -89,20 +105,20 @@ def _shoot(p0, w0, target, T, physics, guess=None, jac=None):
     return np.array(v), np.array(jac), flight
 
 
-def _jacobian(p0, v0, w0, T, physics, base: np.ndarray) -> np.ndarray:
+def _jacobian(shot: Shot, v0, base: np.ndarray) -> np.ndarray:
     """Finite-difference derivative of the position at T with respect to v0 (base: the position at v0)."""
 
     def position(v: Vec3):
-        return _rollout(p0, v, w0, T, physics)[0][:3], None
+        return shot.rollout(v, net=False)[0][:3], None
 
     return np.array(fd_jacobian(position, tuple(map(float, v0)), tuple(map(float, base)), FD_STEP_MPS))  # type: ignore[arg-type]
 
 
-def _solution(p0, w0, v0, T, physics, j3, flight) -> ReturnSolution:
-    """The solution of the shot v0 with its rollout `flight` (None: without a fixed-T Jacobian yet)."""
-    s, z_net = flight
-    clearance = float(z_net - physics.ball.radius_m - physics.table.net_height_m)
-    j3 = _jacobian(p0, v0, w0, T, physics, np.array(s[:3])) if j3 is None else j3
+def _solution(shot: Shot, v0, T, physics, j3, flight) -> ReturnSolution:
+    """The solution of the shot v0 with its rollout `flight` (j3 None: without a fixed-T Jacobian yet)."""
+    s, crossing = flight
+    clearance = float(shot.net_height(crossing, physics) - physics.ball.radius_m - physics.table.net_height_m)
+    j3 = _jacobian(shot, v0, np.array(s[:3])) if j3 is None else j3
     v_land = np.array(s[3:6])
     if v_land[2] >= 0.0:
         raise PlanningRefusal("no_solution", "the ball would rise through the table at the landing point")
@@ -139,12 +155,13 @@ def solve_return(
         raise PlanningRefusal("below_table", f"hit height {p0[2]:.3f} m is at or below the table surface")
     target = np.array([x, y, contact_z(x, y, physics.table, physics.ball)])
     if flight_time_s is not None:
+        shot = Shot.of(p0, w0, flight_time_s, physics)
         if warm is not None and warm.flight_time_s == flight_time_s:
-            v0, j3, flight = _shoot(p0, w0, target, flight_time_s, physics, warm.v_out, warm.j3)
+            v0, j3, flight = _shoot(shot, target, flight_time_s, physics, warm.v_out, warm.j3)
         else:
-            v0, _, flight = _shoot(p0, w0, target, flight_time_s, physics)
+            v0, _, flight = _shoot(shot, target, flight_time_s, physics)
             j3 = None  # a cold shot's Broyden Jacobian is true only along its steps: measure it at v0
-        sol = _solution(p0, w0, v0, flight_time_s, physics, j3, flight)
+        sol = _solution(shot, v0, flight_time_s, physics, j3, flight)
         if sol.net_clearance_m < 0.0:
             raise PlanningRefusal(
                 "net", f"a {flight_time_s:.3f} s return passes {-sol.net_clearance_m:.3f} m under the tape"
@@ -154,9 +171,10 @@ def solve_return(
     guess: list[np.ndarray] = [] if warm is None else [warm.v_out]
 
     def excess(T: float) -> float:
-        v0, _, (_, z_net) = _shoot(p0, w0, target, T, physics, guess[-1] if guess else None)
+        shot = Shot.of(p0, w0, T, physics)
+        v0, _, (_, crossing) = _shoot(shot, target, T, physics, guess[-1] if guess else None)
         guess.append(v0)
-        return float(z_net - r - physics.table.net_height_m - margin)
+        return float(shot.net_height(crossing, physics) - r - physics.table.net_height_m - margin)
 
     t_lo, t_hi = flight_time_range_s
     hi = excess(t_hi)
@@ -164,5 +182,6 @@ def solve_return(
         raise PlanningRefusal("net", f"no return within {t_hi:.2f} s clears the net by {margin:.3f} m")
     lo = excess(t_lo)
     T = t_lo if lo >= 0.0 else brentq(excess, t_lo, t_hi, xtol=1e-9)
-    v0, _, flight = _shoot(p0, w0, target, T, physics, guess[-1])
-    return _solution(p0, w0, v0, T, physics, None, flight)
+    shot = Shot.of(p0, w0, T, physics)
+    v0, _, flight = _shoot(shot, target, T, physics, guess[-1])
+    return _solution(shot, v0, T, physics, None, flight)

@@ -13,13 +13,18 @@ function steps one ball held in Python floats (fast for one ball: no numpy call 
 and a batch held in numpy arrays of shape (N,). The spin equation is linear, so its RK4
 stages are scalar factors of w.
 
-`rk4_path` writes the stages out (no call of _acc, the coefficients out of the loop): a
-12-step rollout on floats in 44 us against 60 us through _acc (the same minute). Batching
-the planner's few rollouts in numpy does not pay: a step of rk4_step on arrays costs about
-135 us whatever N up to 100, against 5 us for one ball in floats, so numpy wins only from
-about 30 balls a step, and a plan's shots are chains of one or four (Newton, differences).
-A numba kernel of the same loop took 2.3 us a rollout (compiled in 1.2 s, import 0.4 s,
-210 MB of numba and llvmlite): not a dependency of the project (see the commit message).
+`rk4_run` writes the stages out (no call of _acc, the coefficients out of the loop): a
+12-step rollout on floats in 26-37 us (quiet to loaded host) against 60 us through _acc. It
+keeps no path, only the step that crosses a plane: a shot asks where its accepted rollout
+passes the net, and finding that on every rollout (its event time and partial step, 8-13 us)
+was a fifth of a rollout's cost, wasted on the two in three that Newton's method discards.
+Batching the planner's few rollouts in numpy does not pay: a step of rk4_step on arrays costs
+about 135 us whatever N up to 100, against 3-5 us for one ball in floats, so numpy wins only
+from about 30 balls a step, and a plan's shots are chains of one or four (Newton, differences).
+A numba kernel of the same loop (numba 0.68.1, no fastmath) gives the same bits in 2.1 us a
+rollout, call included; its costs: 1.24 s to compile (per process without a cache), 0.47 s
+to import, 208 MB installed (llvmlite 173 MB), about 80 MB more resident memory in each
+process that imports it. Not a dependency yet: see docs/design/strategy.md.
 """
 
 from __future__ import annotations
@@ -69,15 +74,18 @@ def _acc(vx, vy, vz, wx, wy, wz, c: Coefficients):
 
 def rk4_step(s: Components, h, c: Coefficients) -> Components:
     """One classical RK4 step of length h [s] (a float, or an array matching the components)."""
-    return rk4_path(s, h, 1, c)[1]
+    return rk4_run(s, h, 1, c)[0]
 
 
-def rk4_path(s: Components, h, n: int, c: Coefficients) -> list[Components]:
-    """The states after 0, 1, ..., n classical RK4 steps of length h [s] from s.
+def rk4_run(s: Components, h, n: int, c: Coefficients, plane_y: float | None = None):
+    """The state after n classical RK4 steps of length h [s] from s, and the ends (start, end)
+    of the last step that crosses the plane y = plane_y (None: no plane, or no step crossed it).
 
     _acc written out in each stage, the coefficients and the spin factors taken out of the
     loop: on Python floats a step costs about 0.7 of four calls of _acc (the planner's shots
-    are rollouts of a dozen steps, thirty a plan); arrays step the same way.
+    are rollouts of a dozen steps, thirty a plan); arrays step the same way (without a plane).
+    Only the crossing step is kept, not the path: a shot's caller asks where the ball passes
+    the net of its last rollout alone.
     """
     k_d, k_m, k_w, g, r_s = c
     a = k_w * h
@@ -87,7 +95,7 @@ def rk4_path(s: Components, h, n: int, c: Coefficients) -> list[Components]:
     hh = 0.5 * h
     h6 = h / 6.0
     fw = 1.0 - a * (1.0 + 2.0 * f2 + 2.0 * f3 + f4) / 6.0
-    path = [s]
+    crossing = None
     x, y, z, vx, vy, vz, wx, wy, wz = s
     for _ in range(n):
         # each stage: a = g - k_d |v| v + k_m (w x v) / (1 + S / S_half), lift_factor's form
@@ -128,8 +136,11 @@ def rk4_path(s: Components, h, n: int, c: Coefficients) -> list[Components]:
             vz + h6 * (a1z + 2.0 * (a2z + a3z) + a4z),
         )
         wx, wy, wz = wx * fw, wy * fw, wz * fw
-        path.append((x, y, z, vx, vy, vz, wx, wy, wz))
-    return path
+        s1 = (x, y, z, vx, vy, vz, wx, wy, wz)
+        if plane_y is not None and ((s[1] - plane_y) * (y - plane_y) < 0.0 or (y == plane_y and s[1] != plane_y)):
+            crossing = (s, s1)
+        s = s1
+    return s, crossing
 
 
 class Gap(NamedTuple):
