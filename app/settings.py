@@ -18,6 +18,7 @@ from pathlib import Path
 
 from ttbot.arm.fault import SafetyConfig
 from ttbot.arm.kinematics import ArmConfig, ArmModel
+from ttbot.arm.motion import MotionConfig
 from ttbot.arm.posture import PostureConfig
 from ttbot.arm.servo_correction import ServoCorrectionConfig
 from ttbot.arm.servo_link import CanConfig, check_eds
@@ -46,7 +47,6 @@ from ttbot.viz.config import ViewerConfig
 TIMINGS: dict[str, tuple[float, str]] = {
     "can.servo_rate_hz": (50.0, "a servo loop"),
     "can.bringup_timeout_s": (0.01, "a drive's bring-up"),
-    "fsm.servo_period_s": (0.001, "the knot spacing of a stroke"),
     "fsm.lost_timeout_s": (0.001, "a timeout"),
     "fsm.plan_timeout_s": (0.001, "a timeout"),
     "tracker.max_gap_s": (0.001, "a gap between observations"),
@@ -74,6 +74,7 @@ class Config:
     can: CanConfig
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     servo_correction: ServoCorrectionConfig = field(default_factory=ServoCorrectionConfig)
+    motion: MotionConfig = field(default_factory=MotionConfig)
     strategy: StrategyConfig = field(default_factory=StrategyConfig)
     bus: BusConfig
     limits: EdgeLimits = field(default_factory=EdgeLimits)

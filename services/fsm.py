@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import logging
 
-from ttbot.arm.kinematics import ArmModel
+import numpy as np
+
 from ttbot.bus.messages import ArmState, BallPrediction, FsmState, Message, PlanReply
-from ttbot.config import config_dir
 from ttbot.fsm.machine import RobotFsm
 from ttbot.services.runtime import Node
 from ttbot.settings import Config
@@ -19,8 +19,7 @@ class FsmNode(Node):
     plan_client = True
 
     def __init__(self, cfg: Config) -> None:
-        arm = ArmModel(cfg.arm, cfg.frames.shoulder, config_dir())
-        self.fsm = RobotFsm(cfg.fsm, arm, cfg.mode.name, cfg.physics.ball.radius_m, cfg.servo_correction)
+        self.fsm = RobotFsm(cfg.fsm, cfg.mode.name, np.radians(cfg.arm.waiting_deg))  # no arm model: the arm plans
         self.tick_period_s = cfg.fsm.tick_period_s
 
     latest_only = frozenset({"ball.prediction", "arm.state"})
@@ -66,7 +65,6 @@ class FsmNode(Node):
     def reload(self, cfg: Config) -> None:
         self.fsm.mode = cfg.mode.name
         self.fsm.cfg = cfg.fsm
-        self.fsm.servo = cfg.servo_correction
 
     def counters(self) -> dict[str, int]:
         return dict(self.fsm.counters)

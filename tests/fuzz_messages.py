@@ -6,7 +6,8 @@ services.runtime.Harness); every output must re-encode and pass the same checks.
 
 `Mutator` makes message bodies from a valid one per topic with numpy random streams: fields
 and elements replaced by extreme finite values (1e300, -1e300, 5e-324, 1e150...), wrong types,
-huge lists, empty or long strings, invalid UTF-8, missing and unknown keys, times far from now.
+huge lists, empty or long strings, invalid UTF-8, missing and unknown keys, times far from now,
+other schema versions (an arm.command of version 1, an old fsm's knots, among them).
 Cheap enough for 10^5 messages per service; `hypothesis_bodies` gives the same kinds of values
 as hypothesis strategies, for structured cases that shrink.
 """
@@ -21,8 +22,10 @@ import msgpack
 import numpy as np
 from hypothesis import strategies as st
 
+from ttbot.bus.legacy import ArmTrajectoryV1
 from ttbot.bus.meaning import MeaningCheck
 from ttbot.bus.messages import (
+    TOPICS,
     ArmCommand,
     ArmLease,
     ArmState,
@@ -38,7 +41,7 @@ from ttbot.bus.messages import (
     SimEvent,
     SimTruth,
 )
-from ttbot.bus.wire import SCHEMA_VERSION, Decoder, encode
+from ttbot.bus.wire import Decoder, encode
 from ttbot.services.runtime import Harness, Node
 from ttbot.settings import Config, edge_check
 
@@ -59,7 +62,6 @@ def samples(now: float) -> dict[str, Message]:
         covariance=tuple(float(i == j) * 1e-4 for i in range(6) for j in range(6)),
         t_capture=now,
     )
-    knots = 60
     return {
         m.topic: m
         for m in (
@@ -80,16 +82,31 @@ def samples(now: float) -> dict[str, Message]:
                 p_hit=(0.36, -1.2, 0.34),
                 t_capture=now,
             ),
-            ArmCommand(
+            ArmCommand(  # the strike intent of the plan reply above
                 kind="strike",
-                t_hit=now + 0.2,
+                cause="plan",
+                intent_id=1,
+                t_hit=now + 0.4,
                 ball_id=3,
+                plan_id=1,
+                plan_t_capture=now,
                 p_hit=(0.36, -1.2, 0.34),
-                times=tuple(now + 0.004 * k for k in range(knots)),
-                q=WAITING_Q * knots,
+                racket_normal=(0.0, 0.6, 0.8),
+                racket_velocity=(0.0, 3.0, 1.0),
                 t_capture=now,
             ),
-            ArmState(t=now, q=WAITING_Q, dq=(0.0,) * 7, drive_states=("operation_enabled",) * 7),
+            ArmState(  # the arm's answer: it took that intent and strikes
+                t=now,
+                q=WAITING_Q,
+                dq=(0.0,) * 7,
+                drive_states=("operation_enabled",) * 7,
+                intent_id=1,
+                stroke="strike",
+                stroke_t_hit=now + 0.4,
+                stroke_t_end=now + 0.8,
+                reach_m=0.05,
+                reach_s=0.02,
+            ),
             ArmLease(t=now, state="tracking"),
             FsmState(t=now, state="tracking", previous="waiting", reason="ball seen"),
             Heartbeat(service="tracker", t=now, state="running", counters={"received": 3}),
@@ -97,6 +114,26 @@ def samples(now: float) -> dict[str, Message]:
             SimEvent(t=now, kind="landed", rally=1, returns=2, ball_id=4, p=(0.1, 0.8, 0.02), on_opponent_half=True),
         )
     }
+
+
+def knots_sample(now: float, knots: int = 60) -> ArmTrajectoryV1:
+    """A version-1 arm.command (an old fsm's sampled stroke, app/bus/legacy.py), meaningful at `now` [s]."""
+    return ArmTrajectoryV1(
+        kind="strike",
+        cause="plan",
+        t_hit=now + 0.2,
+        ball_id=3,
+        plan_id=1,
+        p_hit=(0.36, -1.2, 0.34),
+        times=tuple(now + 0.004 * k for k in range(knots)),
+        q=WAITING_Q * knots,
+        t_capture=now,
+    )
+
+
+def knots_body(now: float) -> dict:
+    """The body of `knots_sample(now)`: what the live bus must drop and a recording's reader reads."""
+    return body_of(knots_sample(now))
 
 
 def body_of(msg: Message) -> dict:
@@ -174,7 +211,7 @@ class Mutator:
         if pick == 3:
             return now + float(rng.choice([-1, 1]) * 10.0 ** rng.uniform(-3, 12))  # a time near or far from now
         if pick == 4:
-            return ["", "x" * int(rng.integers(0, 3000)), "ca", "\u00e9\u4e2d", "strike", "hold"][rng.integers(6)]
+            return ["", "x" * int(rng.integers(0, 3000)), "ca", "\u00e9\u4e2d", "strike", "recover"][rng.integers(6)]
         if pick == 5:
             return [float(x) for x in rng.normal(0.0, 10.0 ** rng.uniform(-2, 300), int(rng.integers(0, 12)))]
         if pick == 6:
@@ -210,8 +247,11 @@ class Mutator:
                 body["x" * int(rng.integers(1, 5))] = 0.0
             else:
                 body[key] = self.value(body.get(key), now)
-        if rng.random() < 0.01:
-            body["_v"] = SCHEMA_VERSION + 1
+        if rng.random() < 0.01:  # a version its receivers do not take: older (an old arm.command's knots) or newer
+            version = TOPICS[topic].version
+            if topic == "arm.command" and rng.random() < 0.5:
+                return knots_body(now)
+            body["_v"] = version - 1 if rng.random() < 0.5 else version + 1
         if rng.random() < 0.005:
             return [body]  # not a map
         return body
@@ -235,8 +275,6 @@ def _at(body: Any, shift: float) -> Any:
             out[key] = _at(value, shift)
         elif key in _TIME_KEYS and isinstance(value, float) and value:
             out[key] = value + shift
-        elif key == "times":
-            out[key] = [t + shift for t in value]
         elif isinstance(value, list):
             out[key] = list(value)
         else:
@@ -244,7 +282,7 @@ def _at(body: Any, shift: float) -> Any:
     return out
 
 
-_TIME_KEYS = frozenset({"t", "t_hit", "t_capture", "t_sent"})
+_TIME_KEYS = frozenset({"t", "t_hit", "t_capture", "t_sent", "plan_t_capture", "stroke_t_hit", "stroke_t_end"})
 
 finite = st.one_of(
     st.sampled_from(EXTREME_FLOATS),

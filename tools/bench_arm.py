@@ -1,4 +1,5 @@
-"""Benchmark cases of the arm: inverse kinematics, strike planning, the servo's correction and cycle."""
+"""Benchmark cases of the arm: inverse kinematics, an intent's planning, the servo's correction and
+cycle, and the servo cycle's timing while the motion thread plans beside it."""
 
 from __future__ import annotations
 
@@ -11,14 +12,15 @@ from dataclasses import replace
 import numpy as np
 
 from ttbot.arm.kinematics import ArmModel
-from ttbot.arm.knots import Trajectory
-from ttbot.arm.servo_correction import CorrectedStroke
-from ttbot.arm.strike import face_centre, plan_strike
+from ttbot.arm.motion import StartState, stroke_for
 from ttbot.bus.messages import ArmCommand, BallPrediction
 from ttbot.config import config_dir
 from ttbot.errors import PlanningRefusal
 from ttbot.settings import Config
 from ttbot.tools.bench_case import Case
+
+BALL = np.array([0.45, -1.2, 0.35])  # a ball the arm meets comfortably [m]
+NORMAL = np.array([0.0, 0.95, 0.3]) / np.linalg.norm([0.0, 0.95, 0.3])
 
 
 def _targets(cfg: Config) -> tuple[ArmModel, list[tuple[np.ndarray, np.ndarray]]]:
@@ -39,14 +41,25 @@ def _ik(cfg: Config) -> Callable[[], object]:
     return lambda: arm.solve(*next(cycle))
 
 
+def _intent(ball: np.ndarray, n: np.ndarray, t_hit: float, intent_id: int = 1) -> ArmCommand:
+    return ArmCommand(
+        kind="strike", cause="plan", intent_id=intent_id, t_hit=t_hit, ball_id=1, plan_id=1, p_hit=tuple(ball),
+        racket_normal=tuple(n), racket_velocity=tuple(1.5 * n),
+    )  # fmt: skip
+
+
 def _plan(cfg: Config) -> Callable[[], object]:
+    """One strike intent to the stroke the servo plays (IK, the quintics, the limits, the correction's
+    gain): what the motion thread does for each arm.command, from rest."""
     arm, targets = _targets(cfg)
     cycle = itertools.cycle(targets)
+    period, zero = 1.0 / cfg.can.servo_rate_hz, np.zeros(7)
+    start = StartState(0.0, arm.q_wait, zero, zero, in_progress=False)
 
     def one() -> object:
         c, n = next(cycle)
         try:
-            return plan_strike(arm, 0.0, arm.q_wait, np.zeros(7), 0.4, c, n, 1.5 * n)
+            return stroke_for(arm, cfg.motion, cfg.servo_correction, period, 0.02, _intent(c, n, 0.4), start)
         except PlanningRefusal as refusal:  # a refusal is an answer too: its time counts
             return refusal
 
@@ -57,11 +70,9 @@ def _servo_correction(cfg: Config) -> Callable[[], object]:
     """One newer prediction moving the strike in force (the arm service's share of the fastest path)."""
     arm, targets = _targets(cfg)
     ball, n = targets[0]
-    period = 1.0 / cfg.can.servo_rate_hz
-    strike = plan_strike(arm, 0.0, arm.q_wait, np.zeros(7), 0.4, face_centre(ball, n, 0.02), n, 1.5 * n)
-    times, q = strike.knots(period)
-    cmd = ArmCommand(kind="strike", t_hit=0.4, ball_id=1, p_hit=tuple(ball), times=tuple(times), q=tuple(q.ravel()))
-    stroke = CorrectedStroke(Trajectory(cmd), arm, cfg.servo_correction, period)
+    period, zero = 1.0 / cfg.can.servo_rate_hz, np.zeros(7)
+    start = StartState(0.0, arm.q_wait, zero, zero, in_progress=False)
+    stroke = stroke_for(arm, cfg.motion, cfg.servo_correction, period, 0.02, _intent(ball, n, 0.4), start)
     k = itertools.count()
 
     def one() -> object:
@@ -145,13 +156,9 @@ def _fault_reaction(cfg: Config) -> dict:
             time.sleep(max(0.0, now + node.tick_period_s - time.time()))
 
     def stroke(node: ArmNode) -> None:
-        arm, now = node.arm, time.time()
-        c, n = np.array([0.45, -1.2, 0.35]), np.array([0.0, 0.95, 0.3]) / np.linalg.norm([0.0, 0.95, 0.3])
-        s = plan_strike(arm, now, node.hold, np.zeros(7), now + 0.4, face_centre(c, n, 0.02), n, 1.5 * n)
-        times, q = s.knots(node.tick_period_s)
-        q_knots = tuple(q.ravel())
-        cmd = ArmCommand(kind="strike", t_hit=now + 0.4, ball_id=5, p_hit=tuple(c), times=tuple(times), q=q_knots)
-        node.on_message(cmd, now)
+        now = time.time()
+        node.on_message(_intent(BALL, NORMAL, now + 0.4), now)
+        node.motion.wait_idle()
         run(node, 5)
 
     def broken(node: ArmNode) -> None:
@@ -192,10 +199,56 @@ def _fault_reaction(cfg: Config) -> dict:
     return out
 
 
+def _cycles_while_planning(cfg: Config, seconds: float = 3.0) -> dict:
+    """The arm service's servo cycles at their rate on simulated drives, first alone, then with a
+    strike intent every 60 ms for the motion thread to plan beside them (and correct with a
+    prediction): how late each cycle ran after its slot of the timer's grid [ms] and each plan's time."""
+    from ttbot.bus.messages import ArmLease
+    from ttbot.services.arm import ArmNode
+
+    can = replace(cfg.can, channel="ttbot-bench-planning", interface="virtual", simulated=True)
+    node = ArmNode(replace(cfg, can=can))
+    node.start(time.time())
+    period = node.tick_period_s
+    out: dict = {}
+    try:
+        for label, every in (("alone", 0), ("planning", 15)):
+            late: list[float] = []
+            start, k, intent = time.time(), 0, 1
+            while time.time() - start < seconds:
+                slot = start + k * period
+                time.sleep(max(0.0, slot - time.time()))
+                now = time.time()
+                late.append(now - slot)
+                node.on_message(ArmLease(t=now, state="striking"), now)
+                if every and k % every == 0:
+                    shift = 0.05 if intent % 2 else -0.05  # beyond the correction's reach: a new stroke each time
+                    node.on_message(_intent(BALL + np.array([0.0, 0.0, shift]), NORMAL, now + 0.35, intent), now)
+                    intent += 1
+                node.tick_late_s = now - slot
+                node.on_tick(now)
+                k += 1
+            ms = 1e3 * np.array(late)
+            out[label] = {
+                "cycle_late_p50_ms": float(np.percentile(ms, 50)), "cycle_late_p99_ms": float(np.percentile(ms, 99)),
+                "cycle_late_max_ms": float(ms.max()), "cycles": len(ms),
+            }  # fmt: skip
+        counts = node.counters()
+        plans = 1e3 * np.array(node.plan_s)
+        out["planning"].update(
+            strokes=counts["strokes"], late_strokes=counts["late_strokes"], fault=node.link.fault,
+            plan_p50_ms=float(np.median(plans)), plan_p90_ms=float(np.percentile(plans, 90)),
+        )  # fmt: skip
+    finally:
+        node.close()
+    return out
+
+
 CASES = [
     Case("arm.ik", _ik, target_s=2e-3),
     Case("arm.plan", _plan, target_s=2e-3),
     Case("arm.servo_correction", _servo_correction),
     Case("arm.fault_reaction", None, figures=_fault_reaction),
+    Case("arm.cycles_while_planning", None, figures=_cycles_while_planning),
     Case("arm.servo_cycle", _servo_cycle, figures=_servo_figures),  # last: its bus keeps running
 ]

@@ -136,20 +136,20 @@ def _curve(cfg: Config) -> dict:
     return _hop_figures(curve=True)
 
 
-def _message(topic: str, now: float, knots: int) -> Message:
+def _message(topic: str, now: float) -> Message:
     if topic == TOPIC:
         return replace(_prediction(1), t_hit=now + 0.4)
     if topic == "arm.state":
         return ArmState(t=now, q=WAITING_Q, dq=(0.01,) * 7, drive_states=("operation_enabled",) * 7, t_capture=now)
-    return _stroke(now, knots)
+    return _intent(now)
 
 
-def _decode(topic: str, knots: int = 0):
+def _decode(topic: str):
     """One message decoded as a subscriber does: msgpack, types and bounds, meaning at `now`."""
 
     def setup(cfg: Config):
         now = time.time()
-        frames = encode_stamped(_message(topic, now, knots), 1, "bench", now)
+        frames = encode_stamped(_message(topic, now), 1, "bench", now)
         decoder = Decoder(edge_check(cfg, [topic]))
         if decoder.decode(frames, now) is None:
             raise RuntimeError(f"the bench's {topic} is dropped: {decoder.last_error}")
@@ -158,12 +158,12 @@ def _decode(topic: str, knots: int = 0):
     return setup
 
 
-def _encode(topic: str, knots: int = 0):
+def _encode(topic: str):
     """One message stamped and encoded as a publisher does."""
 
     def setup(cfg: Config):
         now = time.time()
-        msg = _message(topic, now, knots)
+        msg = _message(topic, now)
         return lambda: encode_stamped(msg, 1, "bench", now)
 
     return setup
@@ -172,19 +172,21 @@ def _encode(topic: str, knots: int = 0):
 WAITING_Q = (1.047, -0.524, 1.396, 1.222, 1.396, 0.175, 0.436)  # about the waiting posture [rad]
 
 
-def _stroke(now: float, knots: int) -> ArmCommand:
-    q = WAITING_Q * knots
-    times = tuple(now + 0.004 * k for k in range(knots))
-    return ArmCommand(kind="strike", t_hit=times[-1], ball_id=1, p_hit=(0.3, -1.2, 0.3), times=times, q=q)
+def _intent(now: float) -> ArmCommand:
+    n = (0.0, 0.953, 0.302)  # unit within the wire's tolerance
+    return ArmCommand(
+        kind="strike", cause="plan", intent_id=1, t_hit=now + 0.4, ball_id=1, plan_id=1, plan_t_capture=now,
+        p_hit=(0.3, -1.2, 0.3), racket_normal=n, racket_velocity=(0.0, 1.4, 0.45), t_capture=now,
+    )  # fmt: skip
 
 
 CASES = [
     Case("bus.hop", None, figures=_plain),  # figures only: across two processes
     Case("bus.hop_curve", None, figures=_curve),
     Case("bus.decode_prediction", _decode(TOPIC)),
-    Case("bus.decode_stroke_150", _decode("arm.command", 150)),  # a 0.6 s stroke's knots
+    Case("bus.decode_intent", _decode("arm.command")),  # a strike intent (it was a 0.6 s stroke's 150 knots)
     Case("bus.decode_arm_state", _decode("arm.state")),  # the busiest topic: 250 Hz
     Case("bus.encode_prediction", _encode(TOPIC)),
-    Case("bus.encode_stroke_150", _encode("arm.command", 150)),
+    Case("bus.encode_intent", _encode("arm.command")),
     Case("bus.encode_arm_state", _encode("arm.state")),
 ]

@@ -14,10 +14,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ttbot.arm.kinematics import ArmModel
-from ttbot.bus.messages import BallPrediction
+from ttbot.arm.motion import reach
+from ttbot.bus.messages import ArmState, BallPrediction
 from ttbot.bus.wire import encode
-from ttbot.config import config_dir
 from ttbot.fsm.machine import RobotFsm
 from ttbot.settings import Config
 from ttbot.strategy.planner import Planner
@@ -28,9 +27,9 @@ SIM_RALLIES = 5
 
 
 def _correction(cfg: Config) -> Callable[[], object]:
-    """One hit-point correction: a newer prediction in, the encoded arm.command out."""
-    arm = ArmModel(cfg.arm, cfg.frames.shoulder, config_dir())
-    fsm = RobotFsm(cfg.fsm, arm, cfg.mode.name, cfg.physics.ball.radius_m)
+    """One hit-point correction beyond the arm's reach: a newer prediction in, the encoded intent out
+    (the fsm decides; the arm plans the stroke: arm.plan)."""
+    fsm = RobotFsm(cfg.fsm, cfg.mode.name, np.radians(cfg.arm.waiting_deg))
     t_hit, p_hit, v_in = 10.6, np.array([0.36, cfg.hitting.plane_y_m, 0.34]), np.array([0.3, -4.5, 1.2])
 
     def pred(t: float, dz: float) -> BallPrediction:
@@ -39,20 +38,27 @@ def _correction(cfg: Config) -> Callable[[], object]:
             t=t, ball_id=1, t_hit=t_hit, p_hit=tuple(p), v_in=tuple(v_in), w_in=(0.0,) * 3, covariance=(0.0,) * 36
         )  # fmt: skip
 
+    reach_m, reach_s = reach(cfg.motion, cfg.servo_correction)
+    arm = ArmState(
+        t=10.0, q=tuple(fsm.q_wait), dq=(0.0,) * 7, drive_states=("OPERATION ENABLED",) * 7, reach_m=reach_m,
+        reach_s=reach_s,
+    )  # fmt: skip
     planner = Planner(cfg.strategy, cfg.physics, cfg.frames.landing)
     now = t_hit - cfg.fsm.plan_lead_s + 0.001
+    fsm.on_arm_state(arm, 10.0)
     fsm.on_prediction(pred(10.0, 0.0), 10.0)
     (request,) = fsm.on_prediction(pred(now, 0.0), now)
     fsm.on_plan(answer(planner, request, cfg.mode, cfg.strategy.use_spin_estimate)[0], now + 0.01)
     assert fsm.state == "striking"
     k = iter(range(10**9))
+    step = reach_m + 0.01  # each prediction moves the hit beyond the reach from the last intent
 
     def one() -> object:
         i = next(k)
-        out = fsm.on_prediction(pred(now + 0.02, 0.015 * (1 if i % 2 else -1)), now + 0.02)  # moves 3 cm each time
+        out = fsm.on_prediction(pred(now + 0.02, step * (1 if i % 2 else -1)), now + 0.02)
         return [encode(m) for m in out]
 
-    assert one(), "a 3 cm move of the hit point must send a corrected stroke"
+    assert one(), "a move beyond the arm's reach must send a new intent"
     return one
 
 
@@ -70,7 +76,7 @@ def _session(rallies: int = SIM_RALLIES) -> dict:
 
 def _latency_figures(cfg: Config) -> dict:
     """Frame capture to setpoint by path (the processes' own clocks), against the targets:
-    servo correction p50 <= 8 ms and p99 <= 15 ms (the 250 Hz SYNC wait included), plan p50 <= 40 ms."""
+    servo correction p50 <= 8 ms and p99 <= 15 ms (the 250 Hz SYNC wait included), plan p50 <= 20 ms."""
     summary = _session()
     if "failed" in summary:
         return summary

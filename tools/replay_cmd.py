@@ -5,7 +5,10 @@ in for the capture process, which must not run), re-timed to now and paced by `-
 running tracker, state machine and strategy engine see the session again with their new code
 or config. `--offline` runs those stages in this process as fast as possible (tracker core,
 state machine fed with the recorded arm states, the planner answering at once) and reports
-where their decisions differ from the recorded ones: transitions and plans.
+where their decisions differ from the recorded ones: transitions and plans. The recorded arm
+answered the recorded fsm's intents, not the replayed one's: each recorded arm state is given
+to the fsm as the arm's answer to its newest intent (taken), with the stroke it reported.
+Recordings made before arm.command became an intent (its knots) are read as they were.
 """
 
 from __future__ import annotations
@@ -19,9 +22,7 @@ from pathlib import Path
 import numpy as np
 import zmq
 
-from ttbot.arm.kinematics import ArmModel
 from ttbot.bus.messages import ArmState, BallObservation, BallPrediction, FsmState, Message, PlanReply, PlanRequest
-from ttbot.config import config_dir
 from ttbot.errors import TtbotError
 from ttbot.fsm.machine import RobotFsm
 from ttbot.record.session import RecordingError, SessionReader
@@ -95,8 +96,7 @@ def live(messages, cfg: Config, speed: float) -> dict:
 def offline(messages, cfg: Config) -> dict:
     """Tracker, state machine and planner in-process on the recorded observations and arm states."""
     watch = BallWatch(cfg.physics, cfg.tracker, cfg.hitting)
-    arm = ArmModel(cfg.arm, cfg.frames.shoulder, config_dir())
-    fsm = RobotFsm(cfg.fsm, arm, cfg.mode.name, cfg.physics.ball.radius_m, cfg.servo_correction)
+    fsm = RobotFsm(cfg.fsm, cfg.mode.name, np.radians(cfg.arm.waiting_deg))
     planner = Planner(cfg.strategy, cfg.physics, cfg.frames.landing)
     transitions, plans, predictions = [], [], 0
     recorded_transitions = [(m.t, m.state) for m in messages if isinstance(m, FsmState)]
@@ -122,7 +122,8 @@ def offline(messages, cfg: Config) -> dict:
             handle(watch.observe(msg), msg.t)
             handle(fsm.tick(msg.t), msg.t)
         elif isinstance(msg, ArmState):
-            handle(fsm.on_arm_state(msg, msg.t), msg.t)
+            taken = fsm.pending.intent_id if fsm.pending is not None else msg.intent_id
+            handle(fsm.on_arm_state(replace(msg, intent_id=taken, intent_refused=""), msg.t), msg.t)
     return {
         "observations": watch.counters["observations"],
         "predictions": predictions,

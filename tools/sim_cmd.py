@@ -307,6 +307,9 @@ def _print(r: dict) -> None:
         )
         if stages:
             print(f"  servo corrections by stage: {stages}")
+    strokes = r["strokes_per_ball"]
+    if strokes["balls"]:
+        print(f"strokes per ball: median {strokes['median']:g}, max {strokes['max']} ({strokes['balls']} balls)")
     if r["time_scale"] != 1.0:
         print(f"(times are simulated: the run was slowed to {r['time_scale']:g} of real time)")
     behind = r["behind_clock"]

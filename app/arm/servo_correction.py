@@ -1,8 +1,8 @@
 """The servo's own correction of the stroke in force, from each newer hitting-plane prediction.
 
-A new stroke from the fsm costs a plan and starts command_lead_s ahead; this moves the stroke
-in force from the next servo cycle on instead: the shortest path from a camera frame to the
-setpoint. For a stroke planned to meet the ball at p_plan at t_plan (pose q_hit):
+A new stroke costs a new intent from the fsm and a plan that starts motion.lead_s ahead; this
+moves the stroke in force from the next servo cycle on instead: the shortest path from a camera
+frame to the setpoint. For a stroke planned to meet the ball at p_plan at t_plan (pose q_hit):
     dp = p_pred - p_plan                            (both on the hitting plane)
     dq = T' (T T' + lambda^2 I)^-1 [dp; 0]          T = [J_p; B J_w]: the racket centre moves by dp,
                                                     its face normal does not turn (B: the two axes
@@ -13,7 +13,8 @@ where (o, tau) runs on a quintic from its value, rate and acceleration now to (d
 at the new hit time (the racket's velocity at the hit is the planned one), then back to zero
 at rest at the command's end (the recovery ends in the waiting posture as planned). A newer
 prediction starts a new quintic from where the last one is, so the setpoint stays smooth.
-Larger moves than max_move_m are left to the fsm's new stroke; a correction that would ask
+Larger moves than max_move_m are left to a new intent from the fsm (the arm publishes this
+reach: app/arm/motion.py `reach`); a correction that would ask
 more of the joints than limit_share of their limits (or the stroke's own peak, if higher)
 is refused and the stroke in force stays.
 """
@@ -25,8 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ttbot.arm.kinematics import ArmModel, perpendicular_basis
-from ttbot.arm.knots import Trajectory
 from ttbot.arm.strike import Quintic
+from ttbot.arm.stroke_path import PlannedStroke
 from ttbot.bus.messages import BallPrediction
 from ttbot.schema import param
 
@@ -51,21 +52,21 @@ class ServoCorrectionConfig:
 
 
 class CorrectedStroke:
-    """The setpoints of one arm.command with the servo's corrections on top of its knots."""
+    """The setpoints of one planned stroke with the servo's corrections on top of it."""
 
-    def __init__(self, traj: Trajectory, arm: ArmModel, cfg: ServoCorrectionConfig, period_s: float) -> None:
+    def __init__(self, traj: PlannedStroke, arm: ArmModel, cfg: ServoCorrectionConfig, period_s: float) -> None:
         self.traj = traj
         self.arm = arm
         self.cfg = cfg
         self.period_s = period_s
-        self.t_end = float(traj.times[-1])
+        self.t_end = float(traj.t_end)
         # (to the hit, back to zero) quintics, each in force from its rise's start to the next one's
         self.blends: list[tuple[Quintic, Quintic]] = []
         self.in_force: tuple[np.ndarray, float] | None = None  # (dp [m], dt [s]) of the newest correction
         cmd = traj.cmd
         self.strike = cmd.kind == "strike" and cmd.ball_id > 0
         if self.strike:
-            q_hit = traj.at(cmd.t_hit)
+            q_hit = traj.strike.q_hit
             _, normal = arm.racket(q_hit)
             J = arm.jacobian(q_hit)
             task = np.vstack([J[:3], perpendicular_basis(normal) @ J[3:]])
@@ -107,6 +108,13 @@ class CorrectedStroke:
                 return self.traj.at(t - float(off[7])) + off[:7]
         return self.traj.at(t)
 
+    def state_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The setpoints' position [rad], rate [rad/s] and acceleration [rad/s^2] at t [s], the
+        corrections included (central differences one servo period apart): where a new stroke starts."""
+        h = self.period_s
+        before, now, after = self.sample(np.array([t - h, t, t + h]))
+        return now, (after - before) / (2.0 * h), (after - 2.0 * now + before) / h**2
+
     def correct(self, pred: BallPrediction, now: float) -> str:
         """Move the stroke to the prediction's hit; "" if done, else why not."""
         if not self.strike or pred.ball_id != self.traj.cmd.ball_id:
@@ -135,7 +143,7 @@ class CorrectedStroke:
         knot) without a jump: their difference to this command's knots (value, rate, acceleration)
         fades out by this one's hit (or end)."""
         h = self.period_s
-        t_from = max(t_from, float(self.traj.times[0]))
+        t_from = max(t_from, float(self.traj.t_start))
         ts = t_from + h * np.arange(3.0)
         diff = previous.sample(ts) - self.traj.sample(ts)  # forward differences from t_from
         value, rate, acc = diff[0], (diff[1] - diff[0]) / h, (diff[2] - 2.0 * diff[1] + diff[0]) / h**2

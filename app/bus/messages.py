@@ -13,7 +13,6 @@ from typing import ClassVar, Literal
 
 from ttbot.bus.meaning import (
     BALL_STATE,
-    JOINT_KNOTS,
     JOINT_POSITIONS,
     JOINT_SPEEDS,
     OPTIONAL_TIME,
@@ -21,7 +20,6 @@ from ttbot.bus.meaning import (
     SINCE,
     SPIN,
     TIME,
-    TIMES,
     UNIT,
     VELOCITY,
 )
@@ -30,7 +28,6 @@ from ttbot.schema import param
 
 Vec3 = tuple[float, float, float]
 Vec7 = tuple[float, float, float, float, float, float, float]
-MAX_KNOTS = 5000  # an arm.command's knots: 20 s at the servo's 250 Hz
 MAX_CAMERAS = 16
 MAX_COUNTERS = 256
 
@@ -40,6 +37,7 @@ class Message:
     """Envelope fields shared by every message."""
 
     topic: ClassVar[str] = ""
+    version: ClassVar[int] = 1  # its schema's version on the wire (a change that old readers cannot take)
     seq: int = param(0, ge=0)  # per-topic sequence number of the publisher
     src: str = ""  # name of the publishing service
     t_capture: float = param(0.0, ge=0.0, meaning=OPTIONAL_TIME)  # capture time of the source data [s]
@@ -127,25 +125,23 @@ class PlanReply(Message):
 
 @dataclass(frozen=True, kw_only=True)
 class ArmCommand(Message):
-    """A joint trajectory for the arm: knots (time, q) to be interpolated by the servo."""
+    """A strike intent for the arm: what the strategy decided and the fsm chose to play, not a
+    trajectory. The arm side turns it into the joint stroke (IK, timing, limits: app/arm/motion.py).
+
+    Version 2 (version 1 carried the stroke's sampled knots: app/bus/legacy.py reads those)."""
 
     topic: ClassVar[str] = "arm.command"
-    kind: Literal["strike", "recover", "hold"]
+    version: ClassVar[int] = 2
+    kind: Literal["strike", "recover"]
     cause: str = ""  # why it was sent: "plan" (a new return), "correction" (a newer prediction), "recovery"
-    t_hit: float = param(ge=0.0, meaning=OPTIONAL_TIME)  # hit time [s] (0 when not a strike)
+    intent_id: int = param(ge=1)  # the fsm's number of this intent (arm.state says which it last took)
+    t_hit: float = param(0.0, ge=0.0, meaning=OPTIONAL_TIME)  # hit time [s] (0 when not a strike)
     ball_id: int = param(0, ge=0)  # the ball a strike is for (0 when not a strike)
     plan_id: int = param(0, ge=0)  # the plan (its request_id) whose racket command the strike carries (0: none)
-    # where the strike meets that ball [m] (the servo's corrections start from it)
-    p_hit: Vec3 = param((0.0, 0.0, 0.0), meaning=POSITION)
-    times: tuple[float, ...] = param(min_length=1, max_length=MAX_KNOTS, meaning=TIMES)  # knot times [s]
-    # knot joint positions [rad], 7 per knot, row-major
-    q: tuple[float, ...] = param(max_length=7 * MAX_KNOTS, meaning=JOINT_KNOTS)
-
-    def __post_init__(self) -> None:
-        if len(self.q) != 7 * len(self.times):
-            raise SchemaError("q", f"{7 * len(self.times)} values (7 per knot)", len(self.q))
-        if any(b <= a for a, b in zip(self.times, self.times[1:], strict=False)):
-            raise SchemaError("times", "increasing knot times", self.times)
+    plan_t_capture: float = param(0.0, ge=0.0, meaning=OPTIONAL_TIME)  # capture time the plan was made from [s]
+    p_hit: Vec3 = param((0.0, 0.0, 0.0), meaning=POSITION)  # the ball's centre at the hit [m]
+    racket_normal: Vec3 = param((0.0, 0.0, 1.0), meaning=UNIT)  # R_h: racket face normal at the hit (unit)
+    racket_velocity: Vec3 = param((0.0, 0.0, 0.0), meaning=VELOCITY)  # R_h: racket velocity at the hit [m/s]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -163,6 +159,13 @@ class ArmState(Message):
     command_applied_t: float = param(0.0, ge=0.0, meaning=SINCE)  # when it became the servo's setpoint source [s]
     correction_t_capture: float = param(0.0, ge=0.0, meaning=SINCE)  # capture time behind the latest correction [s]
     correction_applied_t: float = param(0.0, ge=0.0, meaning=SINCE)  # when that correction reached the setpoint [s]
+    intent_id: int = param(0, ge=0)  # the last arm.command's intent_id the arm answered (0: none)
+    intent_refused: str = param("", max_length=256)  # why it refused that intent ("" when it took it)
+    stroke: str = param("", max_length=16)  # kind of the motion in force ("": holding still)
+    stroke_t_hit: float = param(0.0, ge=0.0, meaning=OPTIONAL_TIME)  # its hit time, corrections included [s] (0: none)
+    stroke_t_end: float = param(0.0, ge=0.0, meaning=OPTIONAL_TIME)  # when it comes to rest [s] (0: none)
+    reach_m: float = param(0.0, ge=0.0, le=1.0)  # hit-point moves the arm follows itself: beyond, a new intent [m]
+    reach_s: float = param(0.0, ge=0.0, le=1.0)  # ... and hit-time shifts [s]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -184,6 +187,7 @@ class FsmState(Message):
     state: str
     previous: str
     reason: str
+    plan_id: int = param(0, ge=0)  # the plan the input behind it answered (0: none)
 
 
 @dataclass(frozen=True, kw_only=True)

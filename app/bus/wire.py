@@ -1,4 +1,8 @@
-"""msgpack wire format: frames [topic, body]; body is a map with the schema version (_v) and topic (_topic).
+"""msgpack wire format: frames [topic, body]; body is a map with its topic's schema version (_v) and topic (_topic).
+
+Each topic has its version (`Message.version`); a recording names the set's (SCHEMA_VERSION).
+A reader of recordings (`Decoder(older=True)`) also takes the older versions app/bus/legacy.py
+keeps; the live bus takes only the current one.
 
 Decoding never raises: a malformed, truncated, wrong-typed or non-finite message is dropped
 and counted by reason, and so is a well-typed one that means nothing (app/bus/meaning.py: a
@@ -24,14 +28,16 @@ import msgpack
 import msgspec
 import numpy as np
 
+from ttbot.bus.legacy import OLDER
 from ttbot.bus.meaning import MeaningCheck
 from ttbot.bus.messages import TOPICS, Message
 from ttbot.errors import SchemaError
 from ttbot.schema import build, from_wire, wire_struct
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # the set of topic versions a recording holds (2: arm.command is a strike intent)
+READABLE_VERSIONS = (1, 2)  # recordings of these sets are read (1: arm.command's knots, app/bus/legacy.py)
 MAX_BODY_BYTES = 1 << 20  # larger bodies are dropped unread
-ENVELOPE = (("_v", Any, None), ("_topic", Any, None))  # compared as checked_decode does: == 1, == the topic
+ENVELOPE = (("_v", Any, None), ("_topic", Any, None))  # compared as checked_decode does: == its version, == the topic
 
 
 def _plain(value: Any) -> Any:
@@ -61,7 +67,7 @@ def encode_stamped(msg: Message, seq: int, src: str, t_sent: float) -> list[byte
 def _frames(msg: Message, body: dict[str, Any]) -> list[bytes]:
     # body: the message's fields in their order (a dataclass's __dict__), as to_plain gave them;
     # a copy of the dict costs a third of building one
-    body["_v"] = SCHEMA_VERSION
+    body["_v"] = msg.version
     body["_topic"] = msg.topic
     return [msg.topic.encode(), _ENCODER.encode(body)]
 
@@ -83,12 +89,15 @@ class _Topic:
     def decode(self, body: bytes) -> Message | None:
         """The message of body; None or an exception if the checks of `build` would refuse it."""
         values = msgspec.structs.asdict(self.decode_struct(body))
-        if values.pop("_v") != SCHEMA_VERSION or values.pop("_topic") != self.topic:
+        if values.pop("_v") != self.cls.version or values.pop("_topic") != self.topic:
             return None
         return self.make(values)
 
 
 _BY_FRAME = {topic.encode(): _Topic(cls) for topic, cls in TOPICS.items()}
+_OLDER_BY_FRAME: dict[bytes, list[_Topic]] = {}
+for (_topic, _), _cls in OLDER.items():
+    _OLDER_BY_FRAME.setdefault(_topic.encode(), []).append(_Topic(_cls))
 
 
 def checked_decode(cls: type[Message], body: bytes) -> Message | tuple[str, str]:
@@ -102,8 +111,8 @@ def checked_decode(cls: type[Message], body: bytes) -> Message | tuple[str, str]
         return "malformed", f"{type(err).__name__}: {err}"
     if not isinstance(data, dict):
         return "malformed", f"body is a {type(data).__name__}, expected a map"
-    if data.pop("_v", None) != SCHEMA_VERSION:
-        return "schema_version", f"expected version {SCHEMA_VERSION}"
+    if data.pop("_v", None) != cls.version:
+        return "schema_version", f"expected version {cls.version}"
     if data.pop("_topic", None) != cls.topic:
         return "topic_mismatch", f"body does not say {cls.topic}"
     try:
@@ -114,13 +123,31 @@ def checked_decode(cls: type[Message], body: bytes) -> Message | tuple[str, str]
         return "invalid", f"{type(err).__name__}: {err}"
 
 
+def _older(topic_frame: bytes, body: bytes) -> tuple[Message | None, type[Message] | None]:
+    """The message of body in an older version of its topic, or None and the older class whose
+    version the body says it is (None: no older version of it), which names why it is refused."""
+    for plan in _OLDER_BY_FRAME.get(bytes(topic_frame), ()):
+        try:
+            msg = plan.decode(body)
+        except Exception:  # this version, but refused: the checked way of this version names why
+            msg = None
+        if msg is not None:
+            return msg, None
+        said = checked_decode(plan.cls, body)
+        if not (isinstance(said, tuple) and said[0] == "schema_version"):
+            return None, plan.cls
+    return None, None
+
+
 class Decoder:
     """Frames -> typed messages; counts what it drops, by reason, and keeps the last error.
 
-    `check` says what a message must mean (the default limits, no joint ranges, if not given)."""
+    `check` says what a message must mean (the default limits, no joint ranges, if not given);
+    `older`: also the older versions of a topic that app/bus/legacy.py keeps (a recording's reader)."""
 
-    def __init__(self, check: MeaningCheck | None = None) -> None:
+    def __init__(self, check: MeaningCheck | None = None, older: bool = False) -> None:
         self.check = check or MeaningCheck()
+        self.older = older
         self.dropped: Counter[str] = Counter()
         self.decoded = 0
         self.last_error = ""
@@ -149,10 +176,14 @@ class Decoder:
             msg, refused = None, err
         else:
             refused = None
+        cls = plan.cls
+        if msg is None and self.older:
+            msg, older_cls = _older(topic_frame, body)
+            cls = older_cls or cls
         if msg is None:
             # rare (a bad message): the checked way names the reason; should it accept what
             # msgspec refused, the message is still dropped, with msgspec's reason
-            why = checked_decode(plan.cls, body)
+            why = checked_decode(cls, body)
             self._drop(*(why if isinstance(why, tuple) else ("invalid", f"{type(refused).__name__}: {refused}")))
             return None
         meaningless = self.check(msg, now)

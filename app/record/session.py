@@ -35,7 +35,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 from ttbot.bus.messages import TOPICS, Message
-from ttbot.bus.wire import SCHEMA_VERSION, Decoder, encode
+from ttbot.bus.wire import READABLE_VERSIONS, SCHEMA_VERSION, Decoder, encode
 from ttbot.errors import TtbotError
 
 PROFILE = "ttbot"
@@ -229,10 +229,11 @@ def check_version(path: Path, header: Header | None, metadata: dict[str, str] | 
     """A recording of another program or another wire schema version: one RecordingError line."""
     if header is not None and header.profile != PROFILE:
         raise RecordingError(f"{path}: an MCAP file of profile {header.profile!r}, not a ttbot recording")
-    version = (metadata or {}).get("schema_version", str(SCHEMA_VERSION))  # none: recorded before it was written
-    if version != str(SCHEMA_VERSION):
+    version = (metadata or {}).get("schema_version", "1")  # none: recorded before it was written
+    if version not in {str(v) for v in READABLE_VERSIONS}:
         raise RecordingError(
-            f"{path}: recorded with message schema version {version}; this ttbot reads version {SCHEMA_VERSION}"
+            f"{path}: recorded with message schema version {version}; this ttbot reads versions "
+            + ", ".join(map(str, READABLE_VERSIONS))
         )
 
 
@@ -250,7 +251,7 @@ class SessionReader:
     detail: str = ""
 
     def __post_init__(self) -> None:
-        self.decoder = Decoder()
+        self.decoder = Decoder(older=True)  # a recording made before a topic changed is read as it was
         self.metadata: dict[str, str] = {}  # the "ttbot" metadata record (schema_version, time_scale)
 
     def __iter__(self) -> Iterator[Recorded]:
@@ -285,6 +286,7 @@ class SessionReader:
         if self.decoder.dropped["schema_version"] and not self.decoder.decoded:
             raise RecordingError(
                 f"{self.path}: its messages are of another schema version; this ttbot reads version {SCHEMA_VERSION}"
+                " and the older ones it keeps"
             )
 
 

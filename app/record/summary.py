@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ttbot.bus.legacy import ArmTrajectoryV1
 from ttbot.bus.messages import (
     ArmCommand,
     ArmState,
@@ -52,6 +53,7 @@ class SessionSummary:
     # HIT_NEAR_S of one (the stroke's end played without SYNC)
     silences_s: list[float] = field(default_factory=list)
     silences_at_hits: int = 0
+    strokes: dict[int, int] = field(default_factory=dict)  # ball id -> strike intents (arm.command) sent for it
 
     def as_dict(self) -> dict:
         err = np.array(self.landing_errors_m)
@@ -76,12 +78,17 @@ class SessionSummary:
             "servo_correction_stages_ms": {k: _percentiles(np.array(v) * 1000.0) for k, v in self.stages_s.items()},
             "misses": dict(self.misses),
             "behind_clock": {"camera_frames_skipped": self.frames_skipped, "stale_arm_states": self.stale_arm_states},
+            "strokes_per_ball": _counts(list(self.strokes.values())),
             "servo_silent": {
                 "count": len(self.silences_s),
                 "longest_ms": 1000.0 * max(self.silences_s, default=0.0),
                 "at_hits": self.silences_at_hits,
             },
         }
+
+
+def _counts(n: list[int]) -> dict:
+    return {"median": float(np.median(n)) if n else None, "max": max(n, default=None), "balls": len(n)}
 
 
 def _percentiles(ms: np.ndarray) -> dict:
@@ -109,14 +116,23 @@ class ReturnTargets:
     def __init__(self) -> None:
         self.plans: list[PlanReply] = []
         self.strokes: deque[tuple[int, float]] = deque(maxlen=2 * self.KEEP)  # (plan id, hit time [s])
+        self.intents: dict[int, tuple[int, float]] = {}  # intent id -> its (plan id, hit time), until answered
 
     def plan(self, reply: PlanReply) -> None:
         if reply.ok:
             self.plans = [*self.plans[1 - self.KEEP :], reply]
 
-    def command(self, cmd: ArmCommand) -> None:
+    def command(self, cmd: ArmCommand | ArmTrajectoryV1) -> None:
         if cmd.plan_id:
             self.strokes.append((cmd.plan_id, cmd.t_hit))
+            if isinstance(cmd, ArmCommand):
+                self.intents = {**dict(list(self.intents.items())[-self.KEEP :]), cmd.intent_id: self.strokes[-1]}
+
+    def answered(self, st: ArmState) -> None:
+        """An intent the arm refused carried no stroke: its plan was not played."""
+        stroke = self.intents.pop(st.intent_id, None)
+        if stroke is not None and st.intent_refused and stroke in self.strokes:
+            self.strokes.remove(stroke)
 
     def _played(self, plan: PlanReply) -> bool:
         return any(i == plan.request_id and abs(t - plan.t_hit) <= self.SAME_HIT_S for i, t in self.strokes)
@@ -147,13 +163,17 @@ def summarise(messages: Iterable[Message]) -> SessionSummary:
             targets.plan(msg)
         elif isinstance(msg, BallObservation | BallPrediction) and msg.t_sent > 0:
             sent[(msg.topic, msg.t_capture)] = msg.t_sent
-        elif isinstance(msg, ArmCommand):
+        elif isinstance(msg, ArmCommand | ArmTrajectoryV1):  # an intent, or a recording's older knots
             causes[msg.seq] = msg.cause
             targets.command(msg)
+            if msg.kind == "strike" and msg.ball_id:
+                out.strokes[msg.ball_id] = out.strokes.get(msg.ball_id, 0) + 1
         elif isinstance(msg, Heartbeat) and msg.service == "capture":
             capture_beat = msg
         elif isinstance(msg, ArmState):
             arm_states += 1
+            if msg.intent_id in targets.intents:
+                targets.answered(msg)
             stale += msg.t == last_sample
             last_sample = msg.t
             if last_arm_sent > 0.0 and msg.t_sent - last_arm_sent > SILENT_S:

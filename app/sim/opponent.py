@@ -36,5 +36,5 @@ def opponent_balls(cfg: SimulatedRobot, arm: ArmModel, rng: np.random.Generator)
         arm,
         cfg.fsm.min_stroke_s,  # stricter than the fsm's plan lead: a margin for the tracker's error
         cfg.sim.opponent,
-        cfg.fsm.stroke_limit_share,
+        cfg.motion.stroke_limit_share,
     )

@@ -53,6 +53,7 @@ from foxglove.messages import (
 from scipy.spatial.transform import Rotation
 
 from ttbot.arm.kinematics import ArmModel
+from ttbot.bus.legacy import ArmTrajectoryV1
 from ttbot.bus.messages import (
     ArmCommand,
     ArmState,
@@ -285,6 +286,7 @@ class SceneBuilder:
             BallPrediction: self._prediction,
             ArmState: self._arm_state,
             ArmCommand: self._command,
+            ArmTrajectoryV1: self._command,  # a recording's older arm.command
             PlanReply: self._plan,
             FsmState: self._fsm,
             SimEvent: self._event,
@@ -418,7 +420,7 @@ class SceneBuilder:
             "lines": [_strip([*joints, centre], GREY, 0.03)],
         }  # fmt: skip
 
-    def _command(self, msg: ArmCommand, now_s: float) -> Out:
+    def _command(self, msg: ArmCommand | ArmTrajectoryV1, now_s: float) -> Out:
         self.causes[msg.seq] = msg.cause
         self.targets_of.command(msg)
         return []

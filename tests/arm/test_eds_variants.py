@@ -12,17 +12,16 @@ import numpy as np
 import pytest
 
 from tests.arm import eds_variants
+from tests.services.intents import BALL, NORMAL, RADIUS, strike_intent
 from ttbot.arm.kinematics import ArmModel
 from ttbot.arm.servo_link import ServoLink
-from ttbot.arm.strike import face_centre, plan_strike
-from ttbot.bus.messages import ArmCommand, ArmLease
+from ttbot.arm.strike import face_centre
+from ttbot.bus.messages import ArmLease
 from ttbot.config import config_dir
 from ttbot.errors import DeviceError
 from ttbot.services.arm import ArmNode
 
 CHANNELS = itertools.count()
-BALL = np.array([0.45, -1.2, 0.35])
-NORMAL = np.array([0.0, 0.95, 0.3]) / np.linalg.norm([0.0, 0.95, 0.3])
 
 
 def can_for(cfg, eds, **more):
@@ -62,16 +61,11 @@ def test_bring_up_a_strike_and_a_quick_stop_work_on_another_vendors_eds(cfg, tmp
         assert node.link.states() == ["OPERATION ENABLED"] * 7
         assert node.link.skipped if kind == "minimal" else True  # what it lacks is said, not fatal
         now = time.time()
-        s = plan_strike(
-            node.arm, now, node.hold, np.zeros(7), now + 0.35, face_centre(BALL, NORMAL, 0.02), NORMAL, 1.5 * NORMAL
-        )
-        times, q = s.knots(node.tick_period_s)
-        cmd = ArmCommand(
-            kind="strike", t_hit=now + 0.35, ball_id=5, p_hit=tuple(BALL), times=tuple(times), q=tuple(q.ravel())
-        )
-        node.on_message(cmd, now)
+        node.on_message(strike_intent(now, ahead_s=0.35), now)
+        assert node.motion.wait_idle()  # the arm planned the stroke: the next cycle takes it over
         measured = run(node, int(0.45 / node.tick_period_s))
-        hit = face_centre(BALL, NORMAL, 0.02)
+        assert node.counters()["strokes"] == 1
+        hit = face_centre(BALL, NORMAL, RADIUS)
         assert closest(np.array([node.arm.racket(q)[0] for q in measured]), hit) < 0.01  # through the hit point
         node.link.bank.fault(3)
         run(node, 6)

@@ -9,7 +9,8 @@ from dataclasses import fields, replace
 import msgpack
 import pytest
 
-from tests.fuzz_messages import Edge, forged, samples
+from tests.fuzz_messages import Edge, forged, frames_of, knots_body, knots_sample, samples
+from ttbot.bus.legacy import OLDER
 from ttbot.bus.meaning import EdgeLimits, JointRanges, MeaningCheck
 from ttbot.bus.messages import TOPICS, BallObservation, PlanRequest
 from ttbot.bus.wire import Decoder, encode
@@ -22,8 +23,8 @@ SAMPLES = samples(NOW)
 JOINTS = JointRanges(q_min=(-3.0,) * 7, q_max=(3.0,) * 7, dq_max=(5.0,) * 7)
 
 
-def decoder() -> Decoder:
-    return Decoder(MeaningCheck(EdgeLimits(), JOINTS))
+def decoder(older: bool = False) -> Decoder:
+    return Decoder(MeaningCheck(EdgeLimits(), JOINTS), older=older)
 
 
 def test_every_sample_means_something_and_round_trips_at_now():
@@ -56,7 +57,13 @@ def test_every_sample_means_something_and_round_trips_at_now():
         ("fsm.state", {"reason": "x" * 5000}, "text_too_long"),
         ("plan.reply", {"reason": "x" * 300}, "invalid"),  # a refusal says why in a few words
         ("plan.reply", {"racket_velocity": [0.0, 100.0, 0.0]}, "too_fast"),
-        ("arm.command", {"times": [NOW, NOW + 1e9], "q": [0.0] * 14}, "future"),
+        ("arm.command", {"t_hit": NOW + 1e9}, "future"),
+        ("arm.command", {"plan_t_capture": NOW - 3600.0}, "stale"),
+        ("arm.command", {"p_hit": [0.36, -1e6, 0.34]}, "outside_room"),
+        ("arm.command", {"racket_normal": [0.0, 0.0, 0.0]}, "not_unit"),
+        ("arm.command", {"racket_velocity": [0.0, 100.0, 0.0]}, "too_fast"),
+        ("arm.state", {"stroke_t_hit": 1e300}, "future"),
+        ("arm.state", {"stroke": "x" * 5000}, "invalid"),  # a stroke's kind is a word
         ("arm.state", {"q": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.2]}, "joint_limits"),
         ("arm.state", {"dq": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -8.0]}, "joint_speed"),
         ("arm.state", {"command_t_capture": 1e300}, "future"),
@@ -86,23 +93,30 @@ def test_a_nested_prediction_is_checked_and_named_by_its_path():
 
 
 def test_an_arm_command_beyond_a_joint_limit_is_dropped_and_one_at_the_limit_kept():
-    cmd = SAMPLES["arm.command"]
-    dec = decoder()
+    """An old recording's arm.command (version 1, knots), read with the arm's joint ranges."""
+    cmd = knots_sample(NOW)
+    dec = decoder(older=True)
     at_limit = replace(cmd, q=(3.0,) * len(cmd.q))
     assert dec.decode(encode(at_limit), NOW) == at_limit
     q = list(cmd.q)
     q[7 * 30 + 4] = 3.0001  # joint 5 of knot 30: no margin for a command
     assert dec.decode(forged(cmd, q=q), NOW) is None
     assert dec.last_error.startswith("joint_limits: q: joint 5")
+    state = SAMPLES["arm.state"]  # a measured position has the margin
+    assert dec.decode(forged(state, q=[0.0] * 6 + [3.0 + 0.049]), NOW) is not None
+    assert dec.decode(forged(state, q=[0.0] * 6 + [3.0 + 0.051]), NOW) is None
 
 
 def test_unset_times_and_unknown_kinds():
     dec = decoder()
-    hold = replace(SAMPLES["arm.command"], kind="hold", t_hit=0.0, ball_id=0)
-    assert dec.decode(encode(hold), NOW) == hold  # t_hit 0: not a strike
+    recover = replace(SAMPLES["arm.command"], kind="recover", cause="recovery", t_hit=0.0, ball_id=0, plan_id=0,
+                      plan_t_capture=0.0)  # fmt: skip
+    assert dec.decode(encode(recover), NOW) == recover  # t_hit 0: not a strike
     assert dec.decode(forged(SAMPLES["ball.observation"], t=0.0), NOW) is None  # an observation's time is no option
     assert dec.decode(forged(SAMPLES["arm.command"], kind="dance"), NOW) is None
-    assert dict(dec.dropped) == {"stale": 1, "invalid": 1}
+    assert dec.decode(forged(SAMPLES["arm.command"], kind="hold"), NOW) is None  # a kind of version 1 only
+    assert dec.decode(forged(SAMPLES["arm.command"], intent_id=0), NOW) is None  # every intent has its number
+    assert dict(dec.dropped) == {"stale": 1, "invalid": 3}
 
 
 def test_invalid_utf8_negative_counters_and_long_lists_are_drops():
@@ -112,9 +126,14 @@ def test_invalid_utf8_negative_counters_and_long_lists_are_drops():
     assert dec.decode([b"fsm.state", raw], NOW) is None
     assert dec.decode(forged(SAMPLES["sys.heartbeat"], counters={"received": -1}), NOW) is None
     assert dec.decode(forged(SAMPLES["ball.observation"], cameras=["c"] * 17), NOW) is None
-    n = 5001
-    assert dec.decode(forged(SAMPLES["arm.command"], times=[NOW + k * 1e-4 for k in range(n)], q=[0.0] * 7 * n)) is None
-    assert dict(dec.dropped) == {"not_utf8": 1, "invalid": 3}
+    assert dec.decode(forged(SAMPLES["ball.track"], covariance=[0.0] * 82)) is None
+    assert dec.decode(forged(SAMPLES["sys.heartbeat"], counters={f"k{i}": 0 for i in range(257)}), NOW) is None
+    assert dict(dec.dropped) == {"not_utf8": 1, "invalid": 4}
+    n = 5001  # an old recording's arm.command of more knots than version 1 carried
+    old = dict(knots_body(NOW), times=[NOW + k * 1e-4 for k in range(n)], q=[0.0] * 7 * n)
+    reader = decoder(older=True)
+    assert reader.decode(frames_of("arm.command", knots_body(NOW)), NOW) is not None
+    assert reader.decode(frames_of("arm.command", old), NOW) is None and sum(reader.dropped.values()) == 1
 
 
 def test_without_the_receivers_clock_times_are_not_judged():
@@ -134,8 +153,9 @@ def test_the_limits_are_the_configs_and_the_arm_takes_the_urdf_joint_ranges(cfg)
 
 
 def test_every_topic_bounds_every_list_it_carries():
-    """A list's length is bounded where it is declared (the body's 1 MiB bounds the rest)."""
-    for cls in TOPICS.values():
+    """A list's length is bounded where it is declared (the body's 1 MiB bounds the rest), in the
+    older versions a recording's reader takes too."""
+    for cls in [*TOPICS.values(), *OLDER.values()]:
         hints = typing.get_type_hints(cls)
         for f in fields(cls):
             args = typing.get_args(hints[f.name])

@@ -19,13 +19,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.fuzz_messages import Mutator, body_of, frames_of, samples
-from ttbot.bus.messages import TOPICS, BallObservation, Heartbeat, Message
-from ttbot.bus.wire import SCHEMA_VERSION, Decoder, checked_decode, encode, encode_stamped, stamp
+from ttbot.bus.messages import TOPICS, BallObservation, BallPrediction, Heartbeat, Message
+from ttbot.bus.wire import Decoder, checked_decode, encode, encode_stamped, stamp
 from ttbot.errors import SchemaError
 from ttbot.schema import build, param, to_plain, wire_struct
 from ttbot.settings import edge_check, load_config
 
 T0 = 1.0e6  # the receiver's clock [s]
+VERSIONS = sorted({cls.version for cls in TOPICS.values()})  # the topics' versions on the wire (1, 2)
 CHECK = edge_check(load_config(), list(TOPICS))  # with the arm's joint ranges, as the services check
 SAMPLES = samples(T0)
 
@@ -99,7 +100,7 @@ plain_values = st.one_of(
     st.lists(st.one_of(st.floats(), st.integers(-(2**63), 2**64 - 1), st.booleans()), max_size=40),
     st.lists(st.floats(-10.0, 10.0), min_size=3, max_size=7),
     st.dictionaries(st.text(max_size=5), st.integers(-(2**63), 2**64 - 1), max_size=3),
-    st.sampled_from([SCHEMA_VERSION, float(SCHEMA_VERSION), True, *sorted(TOPICS)]),
+    st.sampled_from([*VERSIONS, *map(float, VERSIONS), True, *sorted(TOPICS)]),
 )
 
 
@@ -227,23 +228,29 @@ def test_ints_for_floats_are_let_in_as_floats_and_each_bound_itself_is_let_in(to
 
 def test_the_envelope_is_read_as_the_checked_decoder_reads_it():
     body = body_of(SAMPLES["ball.prediction"])
+    version = BallPrediction.version  # 1: its topic's version, not the recording set's
     cases = [
-        ({"_v": SCHEMA_VERSION + 1}, "schema_version"),
+        ({"_v": version + 1}, "schema_version"),
+        ({"_v": version - 1}, "schema_version"),
         ({"_v": None}, "schema_version"),
         ({"_v": "1"}, "schema_version"),
         ({"_topic": "ball.track"}, "topic_mismatch"),
         ({"_topic": b"ball.prediction"}, "topic_mismatch"),
-        ({"_v": float(SCHEMA_VERSION)}, None),  # == 1: the checked decoder lets these in, so does the fast one
+        ({"_v": float(version)}, None),  # == 1: the checked decoder lets these in, so does the fast one
         ({"_v": True}, None),
     ]
     for change, reason in cases:
         got = assert_same(frames_of("ball.prediction", {**body, **change}))
         assert (got.split(":")[0] if isinstance(got, str) else None) == reason, change
+    command = body_of(SAMPLES["arm.command"])  # version 2: True (== 1) and 1 are another version
+    for change, reason in (({"_v": 1}, "schema_version"), ({"_v": True}, "schema_version"), ({"_v": 2.0}, None)):
+        got = assert_same(frames_of("arm.command", {**command, **change}))
+        assert (got.split(":")[0] if isinstance(got, str) else None) == reason, change
     for missing, reason in (("_v", "schema_version"), ("_topic", "topic_mismatch"), ("t", "invalid")):
         short = {k: v for k, v in body.items() if k != missing}
         assert assert_same(frames_of("ball.prediction", short)).startswith(reason)
     request = body_of(SAMPLES["plan.request"])
-    request["prediction"]["_v"] = SCHEMA_VERSION  # a nested message carries no envelope
+    request["prediction"]["_v"] = BallPrediction.version  # a nested message carries no envelope
     assert assert_same(frames_of("plan.request", request)).startswith("invalid: prediction._v")
     request = body_of(SAMPLES["plan.request"])
     request["prediction"]["spare"] = 0.0
@@ -286,7 +293,8 @@ def test_the_encoders_bytes_are_msgpacks_packing_of_the_plain_fields(topic):
     """Byte for byte what msgpack makes of to_plain and the envelope: the wire format is fixed, so
     a recording reads back in every checkout."""
     msg = SAMPLES[topic]
-    want = [topic.encode(), msgpack.packb({**to_plain(msg), "_v": SCHEMA_VERSION, "_topic": topic}, use_bin_type=True)]
+    body = {**to_plain(msg), "_v": TOPICS[topic].version, "_topic": topic}  # each topic's own version
+    want = [topic.encode(), msgpack.packb(body, use_bin_type=True)]
     assert encode(msg) == want
     stamped = stamp(msg, seq=2**40, src="tracker", t_sent=T0 + 0.25)
     assert encode_stamped(msg, 2**40, "tracker", T0 + 0.25) == encode(stamped)
@@ -300,7 +308,7 @@ def test_numpy_values_are_encoded_as_python_numbers():
     )
     plain = Heartbeat(service="x", t=T0, state="running", counters={"n": np.int64(4), "a": np.uint8(1)})
     for m in (msg, plain):
-        want = msgpack.packb({**to_plain(m), "_v": SCHEMA_VERSION, "_topic": m.topic}, use_bin_type=True)
+        want = msgpack.packb({**to_plain(m), "_v": m.version, "_topic": m.topic}, use_bin_type=True)
         assert encode(m)[1] == want
         assert Decoder().decode(encode(m)) is not None
 

@@ -38,7 +38,8 @@ def session(path: Path, cpu: bool, scale: float = 0.5) -> Path:
         put(FsmState(t=t, state="tracking", previous="waiting", reason="ball seen"))
         put(PlanReply(request_id=k, ok=True, p_target=(0.0, 0.8, 0.02), t_hit=t + 0.3, cid=0.37))
         put(FsmState(t=t, state="striking", previous="tracking", reason="plan"))
-        put(ArmCommand(seq=k + 1, kind="strike", cause="plan", t_hit=t + 0.3, times=(t, t + 0.3), q=(0.0,) * 14))
+        put(ArmCommand(seq=k + 1, kind="strike", cause="plan", intent_id=k + 1, t_hit=t + 0.3, ball_id=k + 1,
+                       p_hit=(0.3, -1.2, 0.3)))  # fmt: skip
         q = (1.0, -0.5, 1.4, 1.2, 1.4, 0.2, 0.4)
         put(ArmState(t=t, q=q, dq=(0.0,) * 7, drive_states=("x",) * 7, command_seq=k + 1,
                      command_t_capture=t - 0.02, command_applied_t=t))  # fmt: skip

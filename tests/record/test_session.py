@@ -15,6 +15,7 @@ import pytest
 from mcap.reader import make_reader
 
 from ttbot.bus.messages import BallObservation
+from ttbot.bus.wire import READABLE_VERSIONS
 from ttbot.record.recover import recover
 from ttbot.record.session import RecordingError, SessionReader, SessionWriter, read_complete, session_files
 
@@ -61,6 +62,7 @@ KILLED = """
 import sys, time
 from pathlib import Path
 from ttbot.bus.messages import BallObservation
+from ttbot.bus.wire import READABLE_VERSIONS
 from ttbot.record.session import SessionWriter
 w = SessionWriter(Path({path!r}), 4096)
 i = 0
@@ -109,13 +111,16 @@ def test_recover_of_a_complete_file_copies_it_whole(tmp_path):
     assert standard_read(tmp_path / "copy.mcap") == standard_read(tmp_path / "s.mcap")
 
 
+UNREADABLE = max(READABLE_VERSIONS) + 1  # a recording set's version this ttbot does not read
+
+
 def other_version(path: Path) -> None:
     from mcap.writer import Writer
 
     with open(path, "wb") as f:
         w = Writer(f)
         w.start(profile="ttbot", library="ttbot")
-        w.add_metadata("ttbot", {"schema_version": "2"})
+        w.add_metadata("ttbot", {"schema_version": str(UNREADABLE)})
         w.finish()
 
 
@@ -135,7 +140,10 @@ BAD = {
     "text": (lambda p: p.write_text("t,x,y,z\n0,1,2,3\n"), "not an MCAP file"),
     "short": (lambda p: p.write_bytes(b"\x89MC"), "not an MCAP file"),
     "header_cut": (lambda p: p.write_bytes(b"\x89MCAP0\r\n\x01\x20\x00"), "cut off inside its MCAP header"),
-    "other_version": (other_version, "schema version 2; this ttbot reads version 1"),
+    "other_version": (
+        other_version,
+        f"schema version {UNREADABLE}; this ttbot reads versions {', '.join(map(str, READABLE_VERSIONS))}",
+    ),
     "foreign": (foreign, "profile 'ros2', not a ttbot recording"),
 }
 

@@ -15,7 +15,8 @@ def event(t: float, kind: str, **kw) -> SimEvent:
 
 
 def command(seq: int, cause: str) -> ArmCommand:
-    return ArmCommand(seq=seq, kind="strike", cause=cause, t_hit=1.0, times=(0.5, 1.0), q=(0.0,) * 14)
+    """The fsm's strike intent number seq (the arm plans its stroke)."""
+    return ArmCommand(seq=seq, kind="strike", cause=cause, intent_id=seq, t_hit=1.0)
 
 
 def arm(seq: int, t_capture: float, applied: float, corrected: tuple[float, float] = (0.0, 0.0)) -> ArmState:
@@ -96,7 +97,7 @@ def test_the_servo_silent_for_more_than_five_periods_is_counted_with_the_hits_it
 def test_the_landing_error_is_to_the_target_of_the_plan_the_stroke_carried():
     """The refined plan (2) was not played: its stroke was not feasible, the first plan's stroke
     hit the ball; its landing is measured against plan 1's target."""
-    played = ArmCommand(seq=1, kind="strike", cause="plan", t_hit=1.0, plan_id=1, times=(0.5, 1.0), q=(0.0,) * 14)
+    played = ArmCommand(seq=1, kind="strike", cause="plan", intent_id=1, t_hit=1.0, plan_id=1)
     messages = [
         event(0.1, "incoming"),
         PlanReply(request_id=1, ok=True, p_target=(0.0, 0.8, 0.0), t_hit=1.0),
@@ -150,3 +151,27 @@ def test_a_long_session_compares_its_first_and_last_hundred_returns():
         messages += [event(k + 1.0, "robot_hit"), event(k + 1.5, "landed", p=(error, 0.8, 0.0), on_opponent_half=True)]
     assert summarise(messages).as_dict()["landing_error_first_last"] == pytest.approx([0.03, 0.01])
     assert summarise(messages[:300]).as_dict()["landing_error_first_last"] is None  # 149 returns: not long
+
+
+def test_the_strike_intents_sent_for_each_ball_are_counted_and_a_recovery_is_not():
+    """Ball 5 took a plan and two corrections, ball 6 a plan, ball 7 a plan and a correction; the
+    recovery after ball 6 (a ball id on it or not) and the strike sent for no ball are not strokes."""
+
+    def intent(seq: int, kind: str, cause: str, ball_id: int) -> ArmCommand:
+        return replace(command(seq, cause), kind=kind, ball_id=ball_id, t_hit=0.0 if kind == "recover" else 1.0)
+
+    messages = [
+        intent(1, "strike", "plan", 5),
+        intent(2, "strike", "correction", 5),
+        intent(3, "strike", "correction", 5),
+        intent(4, "strike", "plan", 6),
+        intent(5, "recover", "recovery", 6),
+        intent(6, "recover", "recovery", 0),
+        intent(7, "strike", "plan", 7),
+        intent(8, "strike", "correction", 7),
+        intent(9, "strike", "plan", 0),
+    ]
+    s = summarise(messages)
+    assert s.strokes == {5: 3, 6: 1, 7: 2}
+    assert s.as_dict()["strokes_per_ball"] == {"median": 2.0, "max": 3, "balls": 3}
+    assert summarise([]).as_dict()["strokes_per_ball"] == {"median": None, "max": None, "balls": 0}

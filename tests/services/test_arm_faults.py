@@ -13,13 +13,11 @@ import numpy as np
 import pytest
 
 from tests.arm import eds_variants
-from ttbot.arm.strike import face_centre, plan_strike
+from tests.services.intents import strike_intent
 from ttbot.bus.messages import ArmCommand, ArmLease
 from ttbot.services.arm import ArmNode
 
 CHANNELS = itertools.count()
-BALL = np.array([0.45, -1.2, 0.35])
-NORMAL = np.array([0.0, 0.95, 0.3]) / np.linalg.norm([0.0, 0.95, 0.3])
 
 
 def make_node(cfg, eds: str | None = None, deadline_s: float = 1.0, **safety) -> ArmNode:
@@ -63,14 +61,15 @@ def run(node: ArmNode, cycles: int, lease: bool = True, until=None) -> int:
     return cycles
 
 
-def strike(node: ArmNode, now: float, lead_s: float = 0.4) -> ArmCommand:
-    s = plan_strike(
-        node.arm, now, node.hold, np.zeros(7), now + lead_s, face_centre(BALL, NORMAL, 0.02), NORMAL, 1.5 * NORMAL
-    )
-    times, q = s.knots(node.tick_period_s)
-    return ArmCommand(
-        kind="strike", t_hit=now + lead_s, ball_id=5, p_hit=tuple(BALL), times=tuple(times), q=tuple(q.ravel())
-    )
+def send(node: ArmNode, intent: ArmCommand, now: float) -> None:
+    """The fsm's intent, and the wait for the arm's motion thread: the next cycle picks the plan up."""
+    node.on_message(intent, now)
+    assert node.motion.wait_idle()
+
+
+def strike(node: ArmNode, now: float, lead_s: float = 0.4) -> None:
+    """A strike at the reachable ball lead_s from now, planned by the arm."""
+    send(node, strike_intent(now, ahead_s=lead_s), now)
 
 
 def quick_stop_syncs(node: ArmNode) -> list[int]:
@@ -90,7 +89,7 @@ def settle(node: ArmNode) -> None:
 
 
 def assert_stopped(node: ArmNode, what: str) -> None:
-    state = node._state()
+    state = node._state(time.time())
     assert what in state.fault and what in node.health_reason()
     assert node.health() == "fault"
     syncs = quick_stop_syncs(node)
@@ -105,7 +104,7 @@ def test_an_emcy_quick_stops_every_other_drive_within_three_syncs(node):
     settle(node)
     assert_stopped(node, "node 3: EMCY 0x7300")
     assert node.link.bank.drives[2].state == "FAULT"
-    assert [s for s in node._state().drive_states].count("QUICK STOP ACTIVE") == 6
+    assert [s for s in node._state(time.time()).drive_states].count("QUICK STOP ACTIVE") == 6
 
 
 def test_a_drive_fault_seen_only_in_its_statusword_stops_the_arm(node):
@@ -129,7 +128,7 @@ def test_a_lost_heartbeat_quick_stops_every_drive_within_three_syncs(node):
 def test_a_stroke_without_the_fsms_lease_is_stopped(node):
     run(node, 5)
     now = time.time()
-    node.on_message(strike(node, now), now)
+    strike(node, now)
     run(node, 5)  # the stroke runs, leased
     t_stale = time.time()
     run(node, 100, lease=False, until=lambda: bool(node.link.fault))
@@ -141,7 +140,7 @@ def test_a_stroke_without_the_fsms_lease_is_stopped(node):
 def test_a_late_lease_within_the_timeout_does_not_stop_the_stroke(node):
     run(node, 5)
     now = time.time()
-    node.on_message(strike(node, now), now)
+    strike(node, now)
     run(node, 5)
     gap = time.time()  # 60 ms without a lease, timeout 100 ms: by the clock (15 cycles of a loaded
     run(node, 100, lease=False, until=lambda: time.time() - gap >= 0.06)  # host took 130 ms)
@@ -184,7 +183,7 @@ def assert_stops_and_syncs_go_on(node: ArmNode, what: str) -> None:
 def test_the_arms_own_logic_failing_stops_the_arm_and_the_cycles_go_on(node):
     run(node, 5)
     now = time.time()
-    node.on_message(strike(node, now), now)
+    strike(node, now)
     run(node, 3)
 
     def broken(t):
@@ -231,7 +230,7 @@ def test_an_operator_reset_re_enables_the_drives_from_fault_and_quick_stop(node)
     assert all(d.state == "OPERATION ENABLED" for d in node.link.bank.drives)
     assert not node.link.fault and node.health() == "running"
     now = time.time()
-    node.on_message(strike(node, now), now)
+    strike(node, now)
     run(node, 30)
     assert node.current is not None and not node.link.fault  # it plays again
 
@@ -260,19 +259,30 @@ def test_a_lost_heartbeat_that_comes_back_clears_by_the_automatic_rule(cfg):
 
 
 def test_a_refused_command_never_becomes_a_setpoint(node):
+    """Intents the arm cannot answer (a hit out of its reach, a racket speed its joints cannot
+    give): each is refused with its reason, named in arm.state and counted, and the drives are
+    never sent anything but the posture they hold."""
     run(node, 5)
+    sent: list[np.ndarray] = []
+    cycle = node.link.cycle
+    node.link.cycle = lambda q, t: (sent.append(np.array(q)), cycle(q, t))[1]
+    far = np.array(node.arm.racket(node.arm.q_wait)[0]) + np.array([3.0, 0.0, 0.0])  # 3 m on, in the room
     now = time.time()
-    good = strike(node, now)
-    q = np.array(good.q).reshape(-1, 7)
-    q[len(q) // 2, 1] += 3.0  # out of the joint's range
-    node.on_message(replace(good, q=tuple(q.ravel())), now)
-    fast = q.copy()
-    fast[len(q) // 2, 1] -= 2.9
-    fast[len(q) // 2 + 1 :, 1] += 0.5
-    node.on_message(replace(good, q=tuple(np.clip(fast, node.arm.q_min, node.arm.q_max).ravel())), now)
-    assert node.next is None
+    send(node, strike_intent(now, ball=far, intent_id=1), now)
+    run(node, 2)
+    state = node._state(time.time())
+    reason, _, detail = state.intent_refused.partition(": ")
+    assert state.intent_id == 1 and reason in ("out_of_reach", "joint_limits") and "racket pose missed by" in detail
+    fast = strike_intent(time.time(), intent_id=2)
+    send(node, replace(fast, racket_velocity=tuple(6.0 * np.array(fast.racket_normal))), time.time())
+    run(node, 2)
+    state = node._state(time.time())
+    assert state.intent_id == 2 and state.intent_refused.startswith("velocity_limit: "), state.intent_refused
+    assert node.current is None and node.next is None and state.stroke == ""
     counts = node.counters()
-    assert counts["refused_joint_range"] == 1 and counts["refused_joint_speed"] == 1
+    assert counts[f"refused_{reason}"] == 1 and counts["refused_velocity_limit"] == 1 and counts["strokes"] == 0
+    assert sent and all(np.array_equal(q, node.hold) for q in sent)
+    assert not node.link.fault
 
 
 def test_a_lapsed_lease_clears_soon_after_the_fsm_is_back_and_the_arm_stands(cfg):
@@ -284,7 +294,7 @@ def test_a_lapsed_lease_clears_soon_after_the_fsm_is_back_and_the_arm_stands(cfg
     try:
         run(node, 10)
         now = time.time()
-        node.on_message(strike(node, now), now)
+        strike(node, now)
         run(node, 30)
         run(node, 100, lease=False, until=lambda: bool(node.link.fault))  # the fsm stops renewing
         assert "no lease from the fsm" in node.link.fault

@@ -1,8 +1,10 @@
-"""Fuzzing the arm's inputs: 10^5 generated arm.command, arm.lease and ball.prediction messages,
-well typed (they passed decoding) but with extreme finite values, fed to the arm service between
-real servo cycles on the virtual bus (numpy streams for the bulk, hypothesis for structured
-cases it shrinks). The service never raises, and every setpoint that reaches the bus is finite,
-within the joint range, and within the joint speed and acceleration limits."""
+"""Fuzzing the arm's inputs: 10^5 generated arm.command (strike intents), arm.lease and
+ball.prediction messages, well typed (they passed decoding) but with extreme finite values, fed to
+the arm service between real servo cycles on the virtual bus (numpy streams for the bulk,
+hypothesis for structured cases it shrinks). The service never raises, every setpoint that
+reaches the bus is finite, within the joint range, and within the joint speed and acceleration
+limits, and an intent the wire would let in is planned or refused with a reason, never a failure
+of the planner."""
 
 from __future__ import annotations
 
@@ -15,35 +17,38 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tests.services.intents import BALL, NORMAL, SPEED
 from ttbot.arm import cia402
 from ttbot.arm.cycle import cycle_time
+from ttbot.bus.meaning import MeaningCheck
 from ttbot.bus.messages import ArmCommand, ArmLease, BallPrediction
 from ttbot.services.arm import ArmNode
 
 CHANNELS = itertools.count()
 EXTREME = st.sampled_from([0.0, -0.0, 1e300, -1e300, 5e-324, 1e-9, 3.0, -3.0, 1e150, 7.0, 0.5, -0.5])
 FLOATS = st.one_of(EXTREME, st.floats(allow_nan=False, allow_infinity=False, width=64))
+AHEAD_S = [-1.0, 0.0, 0.03, 0.06, 0.2, 0.4, 1.9, 3.0, 1e9]  # hit times from now: too late .. too far ahead [s]
+
+
+def vec3(draw: st.DrawFn, sensible: np.ndarray) -> tuple[float, ...]:
+    """The sensible vector, one a little off it, or three extreme values."""
+    near = st.builds(lambda d: tuple(sensible + d), st.lists(st.floats(-0.1, 0.1), min_size=3, max_size=3))
+    extreme = st.lists(FLOATS, min_size=3, max_size=3).map(tuple)
+    return tuple(float(v) for v in draw(st.one_of(st.just(tuple(sensible)), near, extreme)))
 
 
 @st.composite
-def command(draw, t0: float, q_wait: np.ndarray):
-    n = draw(st.integers(1, 40))
-    start = t0 + draw(st.sampled_from([-1.0, 0.0, 0.01, 0.5, 3.0, 1e9]))
-    gaps = draw(st.lists(st.sampled_from([0.004, 1e-4, 0.05, 0.2, 1e6]), min_size=n - 1, max_size=n - 1))
-    times = tuple(np.cumsum([start, *gaps]).tolist())
-    base = np.tile(q_wait, (n, 1))
-    noise = np.array(draw(st.lists(FLOATS, min_size=7 * n, max_size=7 * n))).reshape(n, 7)
-    scale = draw(st.sampled_from([0.0, 1e-3, 0.1, 1.0]))
-    with np.errstate(over="ignore", invalid="ignore"):
-        q = base + scale * np.clip(noise, -1e6, 1e6)
-    kind = draw(st.sampled_from(["strike", "recover", "hold", "dance"]))
+def command(draw: st.DrawFn, t0: float) -> ArmCommand:
     return ArmCommand(
-        kind=kind,
-        t_hit=draw(st.one_of(st.just(times[-1]), st.floats(0.0, 1e300))),
+        kind=draw(st.sampled_from(["strike", "recover"])),
+        cause=draw(st.sampled_from(["plan", "correction", "recovery"])),
+        intent_id=draw(st.integers(1, 2**31)),
+        t_hit=draw(st.one_of(st.sampled_from(AHEAD_S).map(lambda a: max(0.0, t0 + a)), st.floats(0.0, 1e300))),
         ball_id=draw(st.integers(0, 2**31)),
-        p_hit=tuple(draw(st.lists(FLOATS, min_size=3, max_size=3))),
-        times=times,
-        q=tuple(float(v) for v in q.ravel()),
+        plan_id=draw(st.integers(0, 2**31)),
+        p_hit=vec3(draw, BALL),
+        racket_normal=vec3(draw, NORMAL),
+        racket_velocity=vec3(draw, SPEED * NORMAL),
     )
 
 
@@ -112,7 +117,7 @@ def make_node(cfg) -> ArmNode:
 POOL = np.array([0.0, -0.0, 1e300, -1e300, 5e-324, 1e-9, 3.0, -3.0, 1e150, 7.0, 0.5, -0.5, 0.01, -0.01])
 
 
-def random_message(rng: np.random.Generator, now: float, q_wait: np.ndarray):
+def random_message(rng: np.random.Generator, now: float):
     """One well-typed message of extreme values: numpy streams, fast enough for 10^5 in CI."""
     pick = rng.integers(3)
     if pick == 0:
@@ -127,18 +132,25 @@ def random_message(rng: np.random.Generator, now: float, q_wait: np.ndarray):
             w_in=(0.0,) * 3,
             covariance=(0.0,) * 36,
         )
-    n = int(rng.integers(1, 60))
-    gaps = rng.choice([0.004, 1e-4, 0.05, 0.2, 1e6], n - 1)
-    times = np.cumsum([now + float(rng.choice([-1.0, 0.0, 0.01, 0.5, 3.0, 1e9])), *gaps])
-    scale = float(rng.choice([0.0, 1e-3, 0.1, 1.0, 1e6]))
-    q = q_wait + scale * np.clip(rng.choice(POOL, (n, 7)) * rng.random((n, 7)), -1e6, 1e6)
+
+    def vec(sensible: np.ndarray) -> tuple[float, ...]:
+        pick = rng.integers(3)
+        if pick == 0:
+            return tuple(float(v) for v in sensible)
+        if pick == 1:
+            return tuple(float(v) for v in sensible + rng.uniform(-0.1, 0.1, 3))
+        return tuple(float(v) for v in rng.choice(POOL, 3))
+
     return ArmCommand(
-        kind=str(rng.choice(["strike", "recover", "hold", "dance"])),
-        t_hit=float(rng.choice([times[-1], times[0], 1e300, 0.0])),
-        ball_id=int(rng.integers(0, 2**31)),
-        p_hit=tuple(rng.choice(POOL, 3)),
-        times=tuple(float(t) for t in times),
-        q=tuple(float(v) for v in q.ravel()),
+        kind=str(rng.choice(["strike", "recover"])),
+        cause=str(rng.choice(["plan", "correction", "recovery"])),
+        intent_id=int(rng.integers(1, 2**31)),
+        t_hit=max(0.0, now + float(rng.choice(AHEAD_S))) if rng.random() < 0.9 else float(rng.choice(POOL[POOL >= 0])),
+        ball_id=int(rng.integers(0, 2**31)) if rng.random() < 0.9 else 0,
+        plan_id=int(rng.integers(0, 2**31)),
+        p_hit=vec(BALL),
+        racket_normal=vec(NORMAL),
+        racket_velocity=vec(SPEED * NORMAL),
     )
 
 
@@ -149,14 +161,16 @@ def test_10_5_extreme_messages_never_crash_the_arm_nor_put_a_setpoint_outside_th
     try:
         for k in range(100_000):
             now = time.time()
-            node.on_message(random_message(rng, now, node.arm.q_wait), now)
+            node.on_message(random_message(rng, now), now)
             if k % 40 == 0:
                 node.on_tick(now)
         assert watch.sent and node.counters()["cycles"] >= 2500
         watch.check()
         refused = {k: v for k, v in node.counters().items() if k.startswith("refused_")}
         assert sum(refused.values()) > 10_000, refused
-        assert node.counters()["commands"] > 0  # some were acceptable, and were followed within the limits
+        assert {"refused_too_late", "refused_too_far_ahead", "refused_no_ball"} <= refused.keys(), refused
+        assert node.counters()["commands"] > 0  # some were acceptable, were planned ...
+        assert node.counters()["strokes"] > 0  # ... and played, within the limits
     finally:
         node.close()
 
@@ -165,11 +179,14 @@ def test_10_5_extreme_messages_never_crash_the_arm_nor_put_a_setpoint_outside_th
 @given(st.data())
 def test_structured_commands_found_by_hypothesis_stay_within_the_limits(cfg, arm_node, data):
     node, watch = arm_node
+    edge = MeaningCheck(cfg.limits)
     now = time.time()
+    failed, meaningless = node.motion.failed, False
     for k in range(10):
         pick = data.draw(st.sampled_from(["command", "lease", "prediction"]))
         if pick == "command":
-            msg = data.draw(command(now, node.arm.q_wait))
+            msg = data.draw(command(now))
+            meaningless = meaningless or edge(msg, now) is not None
         elif pick == "lease":
             msg = ArmLease(t=now, state=data.draw(st.text(max_size=8)))
         else:
@@ -177,7 +194,11 @@ def test_structured_commands_found_by_hypothesis_stay_within_the_limits(cfg, arm
         node.on_message(msg, now)
         if k % 3 == 0:
             node.on_tick(time.time())
+    assert node.motion.wait_idle()
+    node.on_tick(time.time())  # the plans are picked up
     watch.check()
+    if not meaningless:  # what the wire lets in is planned or refused with a reason
+        assert node.motion.failed == failed
 
 
 @pytest.fixture(scope="module")

@@ -25,9 +25,12 @@ from ttbot.services.transport import Publisher, Security, Subscriber, bind, endp
 OBS = BallObservation(t=1.0, p=(0.0, 1.0, 0.3), cameras=("ca", "cb"), residual_px=0.2, t_capture=1.0)
 
 
-def command(q1: float) -> ArmCommand:
-    """A hold command moving joint 1 to q1 [rad], its knot just ahead of now."""
-    return ArmCommand(kind="hold", t_hit=0.0, times=(time.time() + 0.2,), q=(q1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+def command(x: float) -> ArmCommand:
+    """A strike intent sending the racket to meet a ball at x [m] across the hitting plane, 0.4 s from now."""
+    now = time.time()
+    return ArmCommand(kind="strike", cause="plan", intent_id=1, t_hit=now + 0.4, ball_id=5, plan_id=1,
+                      p_hit=(x, -1.2, 0.35), racket_normal=(0.0, 0.6, 0.8), racket_velocity=(0.0, 1.2, 0.9),
+                      t_capture=now)  # fmt: skip
 
 
 ROOT = os.geteuid() == 0
@@ -91,7 +94,7 @@ class ArmInput(Node):
         return ("arm.command",)
 
     def on_message(self, msg, now):
-        self.commands.append(msg.q[0])
+        self.commands.append(msg.p_hit[0])
         return []
 
 
@@ -111,7 +114,7 @@ def test_an_impostor_at_the_fsm_endpoint_moves_nothing_and_the_real_fsm_is_heard
             pub = Publisher(elsewhere, address, "fsm", 100, security=security)
             deadline = time.monotonic() + 1.5
             while time.monotonic() < deadline:
-                pub.publish(command(1.7))  # the issue's forged move of joint 1
+                pub.publish(command(-0.7))  # the issue's forged move, now a forged strike far to the side
                 time.sleep(0.02)
             pub.close()
         impostor.close()
@@ -121,14 +124,14 @@ def test_an_impostor_at_the_fsm_endpoint_moves_nothing_and_the_real_fsm_is_heard
         pub = Publisher(ctx, address, "fsm", 100, security=fsm)
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline and not node.commands:
-            pub.publish(command(0.5))
+            pub.publish(command(0.45))
             time.sleep(0.02)
         pub.close()
         fsm.close()
         ctx.term()
 
     run_with(service, impostors_then_fsm)
-    assert node.commands and set(node.commands) == {0.5}  # nothing of the impostors', the fsm's again
+    assert node.commands and set(node.commands) == {0.45}  # nothing of the impostors', the fsm's again
     counters = service.counters()
     assert counters["handshake_failed_protocol"] >= 1  # the plain impostor
 

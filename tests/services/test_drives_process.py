@@ -71,7 +71,7 @@ def test_the_arm_stops_when_the_drives_process_dies_and_plays_again_when_it_is_b
             drives = start_drives(sets)
         # the fault comes heartbeat_timeout_s after the last heartbeat, or after the boot-up (one too)
         assert run(node, 15.0, until=lambda: bool(node.link.fault))
-        assert "no heartbeat" in node._state().fault and node.health() == "fault"
+        assert "no heartbeat" in node._state(time.time()).fault and node.health() == "fault"
         if restart == "after the fault":
             drives.wait(5)
             drives = start_drives(sets)

@@ -40,9 +40,7 @@ def memory_file(cfg) -> str:
 
 def stroke(plan_id: int, t_hit: float) -> ArmCommand:
     """The fsm's stroke carrying plan plan_id (the strategy reads only which plan it carries)."""
-    return ArmCommand(
-        kind="strike", cause="plan", t_hit=t_hit, ball_id=3, plan_id=plan_id, times=(t_hit - 0.3, t_hit), q=(0.0,) * 14
-    )
+    return ArmCommand(kind="strike", cause="plan", intent_id=plan_id, t_hit=t_hit, ball_id=3, plan_id=plan_id)
 
 
 def play(harness: Harness, i: int, landing=GOOD_LANDING) -> PlanReply:

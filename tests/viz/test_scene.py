@@ -12,6 +12,7 @@ from foxglove.messages import Log, SceneUpdate
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from ttbot.arm.kinematics import ArmModel
+from ttbot.bus.legacy import ArmTrajectoryV1
 from ttbot.bus.messages import ArmCommand, ArmState, BallPrediction, FsmState, PlanReply, SimEvent, SimTruth
 from ttbot.config import config_dir
 from ttbot.errors import ConfigError
@@ -76,10 +77,20 @@ def test_the_racket_is_drawn_at_the_forward_kinematics_of_the_joints_with_its_no
     assert racket.lines[0].points[-1].z == pytest.approx(centre[2])  # the arm's line ends at the racket
 
 
-def test_a_return_gives_its_landing_error_to_the_planned_target_and_the_latency_its_cause(cfg):
+STRIKES = {  # the fsm's stroke for plan 1: a strike intent, or (an old recording) its sampled knots
+    "intent": ArmCommand(seq=4, kind="strike", cause="plan", intent_id=4, t_hit=2.0, ball_id=1, plan_id=1,
+                         p_hit=(0.3, -1.2, 0.3)),
+    "knots": ArmTrajectoryV1(seq=4, kind="strike", cause="plan", t_hit=2.0, ball_id=1, plan_id=1,
+                             times=(1.5, 2.0), q=(0.0,) * 14),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("stroke", sorted(STRIKES))
+def test_a_return_gives_its_landing_error_to_the_planned_target_and_the_latency_its_cause(cfg, stroke):
     b = scene_builder(cfg)
     out = b.feed(PlanReply(request_id=1, ok=True, p_target=(0.0, 0.8, 0.0), t_hit=2.0), 1.5)
-    out += b.feed(ArmCommand(seq=4, kind="strike", cause="plan", t_hit=2.0, times=(1.5, 2.0), q=(0.0,) * 14), 1.5)
+    out += b.feed(PlanReply(request_id=2, ok=True, p_target=(0.4, 1.0, 0.0), t_hit=2.0), 1.5)  # refined, not played
+    out += b.feed(STRIKES[stroke], 1.5)
     out += b.feed(ArmState(t=1.55, q=(0.0,) * 7, dq=(0.0,) * 7, drive_states=("x",) * 7, command_seq=4,
                            command_t_capture=1.5, command_applied_t=1.52), 1.55)  # fmt: skip
     out += b.feed(SimEvent(t=2.0, kind="robot_hit", rally=1, returns=1, ball_id=1), 2.0)
