@@ -18,6 +18,7 @@ and the 8-13 us of the crossing on each of the others was 7-12 % of a plan (the 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -34,6 +35,7 @@ FD_STEP_MPS = 1e-5  # finite-difference step of the shooting Jacobian [m/s]
 SHOOT_TOL_M = 1e-6  # landing point reached to this [m]: below the integrator's own 5e-6 m
 SHOOT_MAX_ITER = 30
 NET_PLANE = Gap.plane_y(0.0)
+Rollout = Callable[..., tuple]  # flight.rk4_run, or the same function compiled (flight_jit.rk4_run_compiled)
 
 
 @dataclass(frozen=True)
@@ -57,23 +59,26 @@ class ReturnSolution:
 
 
 class Shot(NamedTuple):
-    """The floats a shot's rollouts share: hit point and outgoing spin, steps, coefficients."""
+    """The floats a shot's rollouts share: hit point and outgoing spin, steps, coefficients, and
+    the rollout's kernel (rk4_run's signature)."""
 
     p0: tuple[float, float, float]
     w0: tuple[float, float, float]
     h: float  # step [s]: the flight time in n equal steps of at most dt
     n: int
     c: Coefficients
+    run: Rollout
 
     @staticmethod
-    def of(p0: np.ndarray, w0: np.ndarray, duration_s: float, physics: PhysicsParams) -> Shot:
+    def of(p0: np.ndarray, w0: np.ndarray, duration_s: float, physics: PhysicsParams, run: Rollout) -> Shot:
         n = max(1, int(np.ceil(duration_s / physics.integration.dt_s - 1e-9)))
-        return Shot(tuple(map(float, p0)), tuple(map(float, w0)), duration_s / n, n, Coefficients.of(physics.ball))  # type: ignore[arg-type]
+        p, w = tuple(map(float, p0)), tuple(map(float, w0))
+        return Shot(p, w, duration_s / n, n, Coefficients.of(physics.ball), run)  # type: ignore[arg-type]
 
     def rollout(self, v0: Vec3, net: bool = True):
         """Free flight of v0 for exactly the flight time: (final components, the ends of the
         step that crosses the net's plane y = 0, or None; always None when not net)."""
-        return rk4_run((*self.p0, *v0, *self.w0), self.h, self.n, self.c, 0.0 if net else None)
+        return self.run((*self.p0, *v0, *self.w0), self.h, self.n, self.c, 0.0 if net else None)
 
     def net_height(self, crossing, physics: PhysicsParams) -> float:
         """Height of the centre over the table's surface as a rollout crosses the net's plane
@@ -136,12 +141,14 @@ def solve_return(
     net_clearance_m: float | None = None,
     flight_time_range_s: tuple[float, float] = (0.15, 1.2),
     warm: ReturnSolution | None = None,
+    rollout: Rollout = rk4_run,
 ) -> ReturnSolution:
     """Outgoing velocity from p_hit [m] landing at p_land_xy = (x, y) [m] on the opponent's half.
 
     Give exactly one of flight_time_s (time to the table) or net_clearance_m (margin of the
     ball over the tape). w_out is the spin the ball leaves the racket with [rad/s]. Raises
     PlanningRefusal with a reason ("target_off_table", "below_table", "net", "no_solution").
+    rollout: the kernel of the shot's rollouts (the planner's is rk4_run compiled: the same bits).
     """
     if (flight_time_s is None) == (net_clearance_m is None):
         raise ValueError("give exactly one of flight_time_s or net_clearance_m")
@@ -155,7 +162,7 @@ def solve_return(
         raise PlanningRefusal("below_table", f"hit height {p0[2]:.3f} m is at or below the table surface")
     target = np.array([x, y, contact_z(x, y, physics.table, physics.ball)])
     if flight_time_s is not None:
-        shot = Shot.of(p0, w0, flight_time_s, physics)
+        shot = Shot.of(p0, w0, flight_time_s, physics, rollout)
         if warm is not None and warm.flight_time_s == flight_time_s:
             v0, j3, flight = _shoot(shot, target, flight_time_s, physics, warm.v_out, warm.j3)
         else:
@@ -171,7 +178,7 @@ def solve_return(
     guess: list[np.ndarray] = [] if warm is None else [warm.v_out]
 
     def excess(T: float) -> float:
-        shot = Shot.of(p0, w0, T, physics)
+        shot = Shot.of(p0, w0, T, physics, rollout)
         v0, _, (_, crossing) = _shoot(shot, target, T, physics, guess[-1] if guess else None)
         guess.append(v0)
         return float(shot.net_height(crossing, physics) - r - physics.table.net_height_m - margin)
@@ -182,6 +189,6 @@ def solve_return(
         raise PlanningRefusal("net", f"no return within {t_hi:.2f} s clears the net by {margin:.3f} m")
     lo = excess(t_lo)
     T = t_lo if lo >= 0.0 else brentq(excess, t_lo, t_hi, xtol=1e-9)
-    shot = Shot.of(p0, w0, T, physics)
+    shot = Shot.of(p0, w0, T, physics, rollout)
     v0, _, flight = _shoot(shot, target, T, physics, guess[-1])
     return _solution(shot, v0, T, physics, None, flight)

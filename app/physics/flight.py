@@ -21,10 +21,15 @@ was a fifth of a rollout's cost, wasted on the two in three that Newton's method
 Batching the planner's few rollouts in numpy does not pay: a step of rk4_step on arrays costs
 about 135 us whatever N up to 100, against 3-5 us for one ball in floats, so numpy wins only
 from about 30 balls a step, and a plan's shots are chains of one or four (Newton, differences).
-A numba kernel of the same loop (numba 0.68.1, no fastmath) gives the same bits in 2.1 us a
-rollout, call included; its costs: 1.24 s to compile (per process without a cache), 0.47 s
-to import, 208 MB installed (llvmlite 173 MB), about 80 MB more resident memory in each
-process that imports it. Not a dependency yet: see docs/design/strategy.md.
+The planner's shots run this function compiled by numba (flight_jit.py: numba.njit of rk4_run
+itself, no fastmath, libm's pow for `** 0.5`; the same bits on 100,000 random rollouts and
+2,400 plans), 4 us a rollout against 26-37 us: a plan's median 1.14-1.29 ms against 1.84-2.04
+ms (p90 1.46-2.30 against 2.36-3.17), six pairs interleaved on a loaded host. Why only there:
+numba is 208 MB installed (llvmlite 173 MB), 0.4-0.6 s of import and 0.1 s to load the cached
+kernel (1.1-1.4 s to compile it without the cache), and 100 MB more resident in each process
+that imports it (32 MB private, 68 MB of shared library pages); so a Planner imports it when it
+is made, and the CLI's other commands, the zygote and the other services never do. Everything
+else (the tracker, the simulated world, the batches of arrays) steps here in Python.
 """
 
 from __future__ import annotations

@@ -126,6 +126,10 @@ class Planner:
         self.rng = np.random.default_rng(strategy.seed)
         self.schedule = IndexSchedule(strategy.competitive)
         self.earlier: dict[int, tuple[float, Plan]] = {}  # ball id -> hit time [s] and last plan, EARLIER_BALLS balls
+        # numba imported by a planner's making, not by this module's import (the CLI's other commands, the zygote)
+        from ttbot.physics.flight_jit import rk4_run_compiled
+
+        self.rollout = rk4_run_compiled  # the shots' rollouts: flight.rk4_run compiled, the same bits in 1/10 the time
 
     def target(self, mode: ModeConfig, cid: float | None, opponent_xy: np.ndarray | None) -> tuple[float, np.ndarray]:
         """The index and landing point (Y, Z) of the next return."""
@@ -237,7 +241,7 @@ class Planner:
         their fixed point (from sol and fit: a previous round's, or None)."""
         last = None  # the previous spin and its change: a secant step (Anderson, one deep)
         for _ in range(SPIN_ITERATIONS):
-            sol = solve_return(p_rein.p, target_xy, self.physics, w_out=w_out, warm=sol, **free)
+            sol = solve_return(p_rein.p, target_xy, self.physics, w_out=w_out, warm=sol, rollout=self.rollout, **free)
             fit = solve_racket(p_rein.v, p_rein.w, sol.v_out + dv, self.physics.racket, self.physics.ball, guess=fit)
             change = fit.w_out - w_out
             if np.max(np.abs(change)) < SPIN_TOL_RADPS:
