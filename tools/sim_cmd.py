@@ -288,7 +288,10 @@ def _print(r: dict) -> None:
         f"points won {r['points_won']} lost {r['points_lost']}, longest rally {r['longest_rally']}"
     )
     if err is not None:
-        print(f"landing error to the target: mean {100 * err:.1f} cm, std {100 * r['landing_error_std']:.1f} cm")
+        print(
+            f"landing error to the target: mean {100 * err:.1f} cm, std {100 * r['landing_error_std']:.1f} cm, "
+            f"p90 {100 * r['landing_error_p90']:.1f} cm, max {100 * r['landing_error_max']:.1f} cm"
+        )
     if r["landing_error_first_last"]:
         first, last = r["landing_error_first_last"]
         print(f"  the first {DRIFT_N} returns' mean {100 * first:.1f} cm, the last {DRIFT_N}'s {100 * last:.1f} cm")

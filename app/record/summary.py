@@ -65,6 +65,8 @@ class SessionSummary:
             "return_rate": self.returned / self.incoming if self.incoming else 0.0,
             "landing_error_mean": float(err.mean()) if err.size else None,
             "landing_error_std": float(err.std()) if err.size else None,
+            "landing_error_p90": float(np.percentile(err, 90)) if err.size else None,
+            "landing_error_max": float(err.max()) if err.size else None,
             # a long session: the first and the last DRIFT_N returns' mean error [m] (does play drift?)
             "landing_error_first_last": (
                 [float(err[:DRIFT_N].mean()), float(err[-DRIFT_N:].mean())] if err.size >= 2 * DRIFT_N else None

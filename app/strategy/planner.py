@@ -10,7 +10,7 @@ R_h: the two are iterated to a fixed point. Anything infeasible is a Refusal wit
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -150,10 +150,12 @@ class Planner:
         ball_id: int = 0,
     ) -> Plan | Refusal:
         """A return of the perceived ball p_rein (spin = the tracker's estimate, or zeros). A ball
-        planned before (ball_id > 0) is a refinement: its landing point stays, its learned correction
-        dV_out stays (the estimate of a query a few millimetres away: refinding it would cost
-        most of a plan, on the path that has least time), and only the nominal solution and
-        R_h are settled again for the newer p_rein, from the earlier plan's answers."""
+        planned before (ball_id > 0) is a refinement: its landing point stays, and the nominal
+        solution, R_h and the learned correction dV_out are found again for the newer p_rein,
+        starting from the earlier plan's answers. The correction is the estimate at the newer
+        query: keeping the earlier one cost the returns whose prediction moved most (over the
+        arm's 5 cm reach between the plan and its refinement: a third of a 20-rally session)
+        4.9 cm of landing error against 2.6 cm for the others (docs/design/strategy.md)."""
         t_hit, earlier = self.earlier.get(ball_id, (0.0, None))
         if earlier is not None and abs(p_rein.t - t_hit) > REFINED_HIT_SHIFT_S:
             earlier = None
@@ -178,12 +180,10 @@ class Planner:
                 if mode.return_free_dof == "flight_time"
                 else {"net_clearance_m": mode.net_clearance_m}
             )
-            if earlier is not None:
-                refined = self._refine(p_rein, earlier, free)
-                if refined is not None:
-                    return refined
             w_out, dv = np.zeros(3), np.zeros(3)
             sol, fit = None, None  # each round starts from the last one's answers
+            if earlier is not None:  # a refinement starts from the earlier plan's answers
+                w_out, dv, sol, fit = earlier.fit.w_out, earlier.dv_out, earlier.solution, earlier.fit
             estimate, q = (
                 Estimate(np.zeros(2), 0.0, 0),
                 query(p_rein.p, p_rein.v, p_rein.w, target_xy, dv, self.cfg.learning),
@@ -200,22 +200,6 @@ class Planner:
             return Plan(cid, target_yz, target_xy, sol.v_out, dv, fit.command, sol, estimate, q, fit)
         except PlanningRefusal as refusal:
             return Refusal(refusal.reason, refusal.detail)
-
-    def _refine(self, p_rein: BallState, earlier: Plan, free: dict) -> Plan | None:
-        """The ball's earlier plan for the newer p_rein, with its correction (None: it does not
-        settle from there, or is refused: a plan from scratch decides). On the requests of recorded
-        sessions it costs a quarter of the CPU of a plan from scratch and sends the ball within
-        0.3-0.7 cm (p50; p90 1.0-1.7) of where a fresh correction would (docs/design/strategy.md)."""
-        dv, fit = earlier.dv_out, earlier.fit
-        try:
-            settled = self._settle_spin(p_rein, earlier.target_xy, free, fit.w_out, dv, earlier.solution, fit)
-        except PlanningRefusal:
-            return None
-        if settled is None:
-            return None
-        sol, fit = settled
-        q = query(p_rein.p, p_rein.v, p_rein.w, earlier.target_xy, dv, self.cfg.learning)
-        return replace(earlier, v_nominal=sol.v_out, racket=fit.command, solution=sol, q=q, fit=fit)
 
     def record(self, p_rein: BallState, plan: Plan, observed_xy: np.ndarray) -> ReturnRecord | None:
         """The memory record of an executed plan whose landing was observed at observed_xy [m]:

@@ -60,7 +60,9 @@ def test_a_stroke_the_nominal_net_would_stop_still_has_a_residual_to_learn(cfg):
     assert record.residual_xy == pytest.approx(np.array([0.0, 0.5]) - through.state.p[:2])
 
 
-def test_a_refinement_of_a_ball_keeps_its_target_and_correction_and_lands_the_newer_p_rein_there(cfg):
+def test_a_refinement_of_a_ball_keeps_its_target_and_finds_the_newer_p_reins_own_correction(cfg):
+    """The refined plan starts from the earlier answers but its correction is the estimate at the
+    newer query: the one a plan from scratch finds, not the earlier ball's."""
     from tests.strategy.test_learning import learned_world
 
     planner = Planner(cfg.strategy, cfg.physics, cfg.frames.landing, learned_world(cfg))
@@ -68,17 +70,16 @@ def test_a_refinement_of_a_ball_keeps_its_target_and_correction_and_lands_the_ne
     assert isinstance(first, Plan) and np.linalg.norm(first.dv_out) > 0.05  # a correction learned
     newer = BallState.of(0.51, P_REIN.p + np.array([0.02, 0.0, -0.01]), P_REIN.v + np.array([0.05, 0.1, -0.05]))
     refined = planner.plan(newer, cfg.mode, ball_id=7)
-    assert isinstance(refined, Plan)
-    assert refined.target_xy == pytest.approx(first.target_xy) and refined.dv_out == pytest.approx(first.dv_out)
-    nominal = planner._settle_spin(newer, first.target_xy, {"flight_time_s": cfg.mode.flight_time_s}, np.zeros(3),
-                                   first.dv_out, None, None)  # fmt: skip
-    assert refined.v_nominal == pytest.approx(nominal[0].v_out, abs=2e-3)  # the newer ball's own solution
-    assert np.linalg.norm(refined.v_nominal - first.v_nominal) > 0.02  # which is not the first one's
+    assert isinstance(refined, Plan) and refined.target_xy == pytest.approx(first.target_xy)
     other = planner.plan(newer, cfg.mode, ball_id=8)  # another ball is planned from scratch
-    assert isinstance(other, Plan) and np.linalg.norm(other.dv_out - first.dv_out) > 1e-3
+    assert isinstance(other, Plan) and other.target_xy == pytest.approx(first.target_xy)  # cooperative: P_OO
+    assert refined.dv_out == pytest.approx(other.dv_out, abs=2e-3)  # the newer ball's own correction
+    assert np.linalg.norm(refined.dv_out - first.dv_out) > 1e-3  # which is not the earlier ball's
+    assert refined.v_nominal == pytest.approx(other.v_nominal, abs=2e-3)  # and its own nominal solution
+    assert np.linalg.norm(refined.v_nominal - first.v_nominal) > 0.02
     later = BallState(newer.t + 5.0, newer.p, newer.v, newer.w)  # id 7 again, from a restarted tracker
     fresh = planner.plan(later, cfg.mode, ball_id=7)
-    assert isinstance(fresh, Plan) and fresh.dv_out == pytest.approx(other.dv_out)  # not the old ball's correction
+    assert isinstance(fresh, Plan) and fresh.dv_out == pytest.approx(other.dv_out, abs=1e-6)
 
 
 def test_a_refinement_in_competitive_mode_keeps_the_landing_point_designated_for_the_ball():
