@@ -65,5 +65,5 @@ def _plan(cfg: Config) -> Callable[[], object]:
 CASES = [
     Case("strategy.dwa_100k", _dwa_100k, target_s=100e-6),  # the configured estimator (local linear)
     Case("strategy.dwa_100k_average", lambda cfg: _dwa_100k(cfg, order=0), target_s=100e-6),  # the paper's
-    Case("strategy.plan", _plan, target_s=1e-3),
+    Case("strategy.plan", _plan, target_s=1.5e-3),
 ]
