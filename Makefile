@@ -12,6 +12,8 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --disable-pip-version-check -e '.[dev,pylon]'
+	# the planner's rollouts compiled once into numba's cache: no process pays the compile later
+	$(PY) -c "import ttbot.physics.flight_jit"
 	touch $(STAMP)
 
 install: $(STAMP)

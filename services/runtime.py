@@ -35,6 +35,7 @@ import gc
 import json
 import logging
 import os
+import signal
 import socket
 import sys
 import time
@@ -617,8 +618,16 @@ def run_service(node_factory: Callable[[Config], Node], files: Sequence[str], se
     from ttbot.settings import load_config  # the whole schema: not for ttbot status, which imports this module
 
     cfg = load_config(files, sets)
+    # building a node can take a second (the strategy's planner loads its compiled rollouts): a
+    # SIGTERM meanwhile is a clean stop, not the default's death by the signal
+    stop: list[int] = []
+    default = signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     node = node_factory(cfg)
+    signal.signal(signal.SIGTERM, default)
     setup_logging(node.name)
+    if stop:
+        logging.getLogger(f"ttbot.{node.name}").info("stopped while starting")
+        return 0
     service = Service(node, cfg, reload_config=lambda: load_config(files, sets))
     if node.plan_client:
         service.open_requests()

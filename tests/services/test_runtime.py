@@ -615,3 +615,21 @@ def test_the_control_socket_answers_status_and_node_commands_and_drops_malformed
     counters = service.counters()
     assert counters["dropped_control_malformed"] == 5
     assert counters["error_ValueError"] == 1 and node.failures == [("control explode", "ValueError")]
+
+
+def test_a_sigterm_while_a_service_builds_its_node_is_a_clean_stop(tmp_path):
+    """Building a node can take a second (the strategy loads its compiled rollouts): a stop asked
+    for meanwhile ends the service with status 0, not by the signal's default."""
+    script = (
+        "import os, signal, threading, time\n"
+        "from ttbot.services.runtime import run_service\n"
+        "from ttbot.services.tracker import TrackerNode\n"
+        "def slow(cfg):\n"
+        "    threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGTERM)).start()\n"
+        "    time.sleep(1.0)\n"
+        "    return TrackerNode(cfg)\n"
+        "raise SystemExit(run_service(slow, [], ['paths.data_dir=" + str(tmp_path) + "']))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert "stopped while starting" in done.stdout + done.stderr
