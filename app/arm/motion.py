@@ -5,7 +5,9 @@ the racket's attitude and velocity at the hit, R_h); this turns it into the stro
 setpoints in force: the hit pose's IK, the quintic stroke to it, the follow-through and the
 recovery (app/arm/strike.py), within `stroke_limit_share` of the joints' speed and acceleration
 limits from rest, or within `change_limit_share` for a change of a stroke in progress (the
-servo must follow it at once; the stroke in force stays if the change does not fit). The new
+servo must follow it at once), failing that at the limits themselves: a change refused leaves a
+stroke in force that no longer meets the ball (a ball whose hit point moved beyond the reach at
+the arm's speed limits, its change needing 0.82x the joint speed, landed 25 cm off). The new
 stroke starts `lead_s` after the intent came: planning runs beside the servo cycle (a motion
 thread, services/motion.py), never inside its deadline, and the servo takes the new stroke over
 from its setpoints at that time (app/arm/servo_correction.py `carry_over`).
@@ -66,15 +68,15 @@ def plan_intent(
     """The stroke for `intent` from `start`; PlanningRefusal with its reason when none fits.
 
     A strike: the racket's face touches the ball at p_hit at t_hit with R_h's normal and velocity,
-    within stroke_limit_share of the limits or, failing that, at the limits; a change of a
-    stroke in progress within change_limit_share only. A recovery: back to the waiting posture
+    within stroke_limit_share of the limits (change_limit_share for a change of a stroke in
+    progress) or, failing that, at the limits. A recovery: back to the waiting posture
     without acceleration at its start (it eases in)."""
     if intent.kind == "recover":
         return plan_recovery(arm, start.t0, start.q, start.dq)
     normal = np.array(intent.racket_normal)
     centre = face_centre(np.array(intent.p_hit), normal, ball_radius_m)
     v = np.array(intent.racket_velocity)
-    shares = (cfg.change_limit_share,) if start.in_progress else (cfg.stroke_limit_share, 1.0)
+    shares = (cfg.change_limit_share if start.in_progress else cfg.stroke_limit_share, 1.0)
     for share in shares[:-1]:
         try:
             return plan_strike(
