@@ -4,8 +4,10 @@ The servo cycle hands each accepted intent over with the setpoints it starts fro
 picks finished strokes up at its next cycle (`done`). The thread has its own arm model (its own
 pinocchio data: the cycle's is never touched from here); a newer intent that arrives while one
 waits replaces it (counted: superseded), the one being planned finishes. Python's GIL is shared
-with the cycle: the arm service keeps the switch interval at 0.5 ms, so a cycle waits at most that
-long for the planner to let go (measured by `ttbot bench --case arm.servo_cycle`).
+with the cycle: the arm service keeps the switch interval at 0.5 ms, so the planner lets a waiting
+cycle in within about that (a C call of pinocchio's may hold it longer): `ttbot bench --case
+arm.cycles_while_planning` measured cycles late after their slot p50 0.11 / p99 0.25 / max 2.0 ms
+with a stroke planned every 60 ms beside them (0.11 / 0.25 / 0.36 ms alone).
 """
 
 from __future__ import annotations
