@@ -42,7 +42,7 @@ import numpy as np
 from ttbot.arm.command_check import refusal
 from ttbot.arm.fault import AutoReset, Lease
 from ttbot.arm.kinematics import ArmModel
-from ttbot.arm.motion import StartState, reach, stroke_for
+from ttbot.arm.motion import reach, start_from, stroke_for
 from ttbot.arm.servo_correction import CorrectedStroke
 from ttbot.arm.servo_link import COMMAND, INTERNAL, ServoLink
 from ttbot.bus.messages import ArmCommand, ArmLease, ArmState, BallPrediction, Message
@@ -139,18 +139,8 @@ class ArmNode(Node):
             self._refuse(msg.intent_id, why, f"{why.replace('_', ' ')}: hit at {msg.t_hit - now:+.3f} s")
             return
         self.count["commands"] += 1
-        self.motion.submit(msg, self._start_state(now + self.motion_cfg.lead_s), self.generation)
-
-    def _start_state(self, t0: float) -> StartState:
-        """The setpoints in force at t0 (the planned stroke's, once it will have begun), or rest at the hold."""
-        source = self.next if self.next is not None and t0 >= self.next.traj.t_start else self.current
-        if source is None:
-            zero = np.zeros(7)
-            return StartState(t0, np.asarray(self.hold, float), zero, zero, in_progress=False)
-        q, dq, ddq = source.state_at(t0)
-        in_progress = source.strike and t0 < source.traj.cmd.t_hit
-        seed = source.traj.strike.q_hit if in_progress else None
-        return StartState(t0, q, dq, ddq, in_progress=in_progress, q_seed=seed)
+        start = start_from(self.current, self.next, self.hold, now + self.motion_cfg.lead_s)
+        self.motion.submit(msg, start, self.generation)
 
     def _refuse(self, intent_id: int, reason: str, detail: str) -> None:
         key = f"refused_{reason}"

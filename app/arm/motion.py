@@ -55,6 +55,21 @@ class StartState:
     q_seed: np.ndarray | None = None  # the hit pose of the stroke in force (the IK starts near it)
 
 
+def start_from(
+    current: CorrectedStroke | None, planned: CorrectedStroke | None, hold: np.ndarray, t0: float
+) -> StartState:
+    """Where a new stroke starts at t0 [s]: on the setpoints in force then (the planned stroke's
+    once it will have begun, else the current one's, the servo's corrections included), or at
+    rest at the hold with no stroke."""
+    source = planned if planned is not None and t0 >= planned.traj.t_start else current
+    if source is None:
+        zero = np.zeros(7)
+        return StartState(t0, np.asarray(hold, float), zero, zero, in_progress=False)
+    q, dq, ddq = source.state_at(t0)
+    in_progress = source.strike and t0 < source.traj.cmd.t_hit
+    return StartState(t0, q, dq, ddq, in_progress=in_progress, q_seed=source.traj.strike.q_hit if in_progress else None)
+
+
 def reach(cfg: MotionConfig, servo: ServoCorrectionConfig) -> tuple[float, float]:
     """(hit-point move [m], hit-time shift [s]) the arm follows without a new intent."""
     if servo.enabled:

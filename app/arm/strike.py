@@ -101,18 +101,16 @@ class Strike:
         seg = next((s for s in self.segments if t <= s.t1), self.segments[-1])
         return seg.at(t, order)
 
-    def knots(self, period_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Times and joint positions every period_s from the start to the end of the recovery."""
-        times = np.arange(self.segments[0].t0, self.t_end + 1e-12, period_s)
-        if times[-1] < self.t_end:
-            times = np.append(times, self.t_end)
-        q = np.empty((len(times), 7))
+    def sample(self, t: np.ndarray) -> np.ndarray:
+        """Joint positions (n, 7) [rad] at increasing times t (n,) [s], each segment evaluated once."""
+        q = np.empty((len(t), 7))
         start = 0
         for k, seg in enumerate(self.segments):
-            stop = len(times) if k == len(self.segments) - 1 else int(np.searchsorted(times, seg.t1, side="right"))
-            q[start:stop] = seg.at(times[start:stop])
+            stop = len(t) if k == len(self.segments) - 1 else int(np.searchsorted(t, seg.t1, side="right"))
+            if stop > start:
+                q[start:stop] = seg.at(t[start:stop])
             start = stop
-        return times, q
+        return q
 
 
 def _first_within_limits(arm: ArmModel, make, durations, what: str) -> Quintic:

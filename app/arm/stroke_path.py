@@ -25,14 +25,7 @@ class PlannedStroke:
     def sample(self, t: np.ndarray) -> np.ndarray:
         """Setpoints (n, 7) [rad] at times t (n,) [s], as at() gives them one by one."""
         t = np.clip(np.atleast_1d(np.asarray(t, float)), self.t_start, self.t_end)
+        order = np.argsort(t, kind="stable")  # a time warp may leave them out of order
         out = np.empty((len(t), 7))
-        start = 0
-        order = np.argsort(t, kind="stable")
-        ts = t[order]
-        for k, seg in enumerate(self.strike.segments):
-            last = k == len(self.strike.segments) - 1
-            stop = len(ts) if last else int(np.searchsorted(ts, seg.t1, side="right"))
-            if stop > start:
-                out[order[start:stop]] = seg.at(ts[start:stop])
-            start = stop
+        out[order] = self.strike.sample(t[order])
         return out

@@ -128,7 +128,9 @@ class ReturnTargets:
         if cmd.plan_id:
             self.strokes.append((cmd.plan_id, cmd.t_hit))
             if isinstance(cmd, ArmCommand):
-                self.intents = {**dict(list(self.intents.items())[-self.KEEP :]), cmd.intent_id: self.strokes[-1]}
+                self.intents[cmd.intent_id] = self.strokes[-1]
+                if len(self.intents) > self.KEEP:  # the oldest is answered or lost by now
+                    del self.intents[next(iter(self.intents))]
 
     def answered(self, st: ArmState) -> None:
         """An intent the arm refused carried no stroke: its plan was not played."""

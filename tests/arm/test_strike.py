@@ -37,8 +37,8 @@ def test_the_trajectory_is_smooth_within_limits_and_ends_at_rest_in_the_waiting_
     assert np.abs(np.diff(dq, axis=0)).max() < 0.5  # continuous velocity at the segment joins
     assert strike.at(strike.t_end) == pytest.approx(arm.q_wait, abs=1e-9)
     assert strike.at(strike.t_end, 1) == pytest.approx(np.zeros(7), abs=1e-9)
-    times, q = strike.knots(0.004)
-    assert times[0] == 0.0 and times[-1] == pytest.approx(strike.t_end) and q.shape == (len(times), 7)
+    q = strike.sample(t)  # the servo's sampling, segment by segment, is at() at each time
+    assert q == pytest.approx(np.array([strike.at(x) for x in t]), abs=1e-12)
 
 
 def test_replanning_from_the_current_state_mid_stroke_still_arrives(arm):
