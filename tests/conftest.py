@@ -51,6 +51,9 @@ SLOW_MODULES = {
     "tracking/test_real_data.py",
 }
 SLOW_TESTS = {
+    "sim/test_predictability.py::test_the_learnable_floors_returns_are_compensated_ones",
+    "sim/test_predictability.py::test_the_learnable_floor_is_what_the_best_predictor_leaves_of_the_spread",
+    "sim/test_predictability.py::test_the_same_seed_gives_the_same_learnable_floor",
     "sim/test_player.py::test_experiment_competitive_prints_the_table_for_each_level_and_writes_the_figure",
     "sim/test_player.py::test_the_players_returns_land_on_the_robots_half_most_of_the_time_at_club_level",
     "sim/test_player.py::test_the_same_seed_gives_the_same_table",

@@ -19,7 +19,7 @@ from ttbot.settings import Config, load_config
 from ttbot.sim.ball_states import load_ball_states, shared_data_dir
 from ttbot.sim.changes import run_changes
 from ttbot.sim.experiment import ExperimentResult, play_match, policies, run_experiment
-from ttbot.sim.predictability import held_out_errors
+from ttbot.sim.predictability import LearnableFloor, held_out_errors, learnable_floors
 from ttbot.sim.robustness import check_targets, draw_world
 from ttbot.strategy.learning import query
 
@@ -35,6 +35,11 @@ def register(sub, common: argparse.ArgumentParser) -> dict:
     p.add_argument(
         "--predictability", action="store_true",
         help="also: how well the query predicts the held-out residuals of the final memory (app/sim/predictability.py)",
+    )  # fmt: skip
+    p.add_argument(
+        "--learnable", action="store_true",
+        help="also: the learnable floor of each regime, the spread that the best predictor of the query leaves "
+        "(sim.experiment.learnable, app/sim/predictability.py; about two minutes more)",
     )  # fmt: skip
     p.add_argument(
         "--changes", action="store_true",
@@ -91,6 +96,12 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
         f"std Y {summary['noise_floor_std_y']:.4f} m"
     )
     print(f"model floor (world physics, ball as perceived, {spin}): std Y {summary['model_floor_std_y']:.4f} m")
+    if args.learnable:
+        floors = learnable_floors(cfg, balls)
+        summary["learnable_floor"] = {name: floor.summary() for name, floor in floors.items()}
+        for name, floor in floors.items():
+            regime = spin if name == "conditions" else "spin seen"
+            print(_learnable_line(regime, floor, summary[name].get("none", {}).get("std_y", math.nan), cfg))
     if args.predictability:
         held = held_out_errors(result.learner.memory, cfg.strategy.learning)
         summary["predictability"] = held
@@ -100,11 +111,23 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
             f"estimator {held['estimator']:.4f} m"
         )
     if args.plot:
-        plot(result, cfg, args.plot)
+        plot(result, summary, cfg, args.plot)
         print(f"plots in {args.plot}")
     if args.json:
         print(json.dumps(summary))
     return 0
+
+
+def _learnable_line(regime: str, floor: LearnableFloor, none_std_y: float, cfg: Config) -> str:
+    spec = cfg.sim.experiment.learnable
+    fitted = int(spec.fit_share * floor.returns)
+    by_degree = " / ".join(f"{v:.4f}" for v in floor.held_out_std_y.values())
+    return (
+        f"learnable floor ({regime}: the best polynomial of the query, degree 1 to {spec.degree}, fitted on "
+        f"{fitted} returns under full compensation, held out on {floor.returns - fitted}): std Y "
+        f"{floor.floor_std_y:.4f} m = {floor.floor_std_y / none_std_y:.2f} x none's (by degree {by_degree}; "
+        f"full itself over them {floor.std_y:.4f} m = {floor.std_y / none_std_y:.2f} x)"
+    )
 
 
 def _worlds(args: argparse.Namespace, cfg: Config, balls) -> int:
@@ -116,12 +139,21 @@ def _worlds(args: argparse.Namespace, cfg: Config, balls) -> int:
     rows = []
     head = f"{'world':<6} {'drag':>5} {'table e':>7} {'rubber':>6} {'bias deg':>12} {'noise':>5} | "
     print(
-        head + f"{'none std':>8} {'xy err':>7} {'full err':>8} {'full std':>8} {'noise':>6} {'model':>6} {'hits':>6}"
-        " | targets"
+        head
+        + f"{'none std':>8} {'xy err':>7} {'full err':>8} {'full std':>8} {'noise':>6} {'model':>6} {'hits':>6}"
+        + (f" {'learnable (x none)':>18}" if args.learnable else "")
+        + " | targets"
     )
     for k in range(args.worlds):
         world = draw_world(cfg.sim.world, cfg.physics.table.restitution, rng)
-        summary = run_experiment(replace(cfg, sim=replace(cfg.sim, world=world)), balls).summary()
+        world_cfg = replace(cfg, sim=replace(cfg.sim, world=world))
+        summary = run_experiment(world_cfg, balls).summary()
+        learnable = ""
+        if args.learnable:
+            floor = learnable_floors(world_cfg, balls)
+            summary["learnable_floor"] = {name: f.summary() for name, f in floor.items()}
+            lf = floor["conditions"].floor_std_y
+            learnable = f" {lf:>10.4f} ({lf / summary['conditions']['none']['std_y']:.2f})"
         targets = check_targets(summary)
         rows.append({"world": asdict(world), "summary": summary, "targets": targets})
         c = summary["conditions"]
@@ -133,7 +165,8 @@ def _worlds(args: argparse.Namespace, cfg: Config, balls) -> int:
             f"{world.racket_bias_deg[0]:>5.1f},{world.racket_bias_deg[1]:>5.1f} {noise:>6.2f} | "
             f"{c['none']['std_y']:>8.4f} {c['xy']['mean_error']:>7.4f} {c['full']['mean_error']:>8.4f} "
             f"{c['full']['std_y']:>8.4f} {summary['noise_floor_std_y']:>6.4f} {summary['model_floor_std_y']:>6.4f}"
-            f" {c['full']['hit_rate']:>6.1%} | " + ("all met" if not failed else "missed: " + ", ".join(failed)),
+            f" {c['full']['hit_rate']:>6.1%}{learnable} | "
+            + ("all met" if not failed else "missed: " + ", ".join(failed)),
             flush=True,
         )
     passed = sum(all(r["targets"].values()) for r in rows)
@@ -228,7 +261,8 @@ def _pair(xy: list[float]) -> str:
     return f"{xy[0]:.3f}, {xy[1]:.3f}" if xy else "-"
 
 
-def plot(result: ExperimentResult, cfg: Config, folder: Path) -> None:
+def plot(result: ExperimentResult, summary: dict, cfg: Config, folder: Path) -> None:
+    """The landing scatters, the spreads (summary: the printed one, with the learnable floors) and the error surface."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -247,7 +281,7 @@ def plot(result: ExperimentResult, cfg: Config, folder: Path) -> None:
         ax.legend(fontsize=8)
         fig.savefig(folder / f"landing_{name}.png", dpi=110, bbox_inches="tight")
         plt.close(fig)
-    (folder / "spread.png").write_bytes(figures.spreads(result.summary()))
+    (folder / "spread.png").write_bytes(figures.spreads(summary))
     learner = result.learner
     table = learner.memory
     v = table.column("v_y", "v_z")

@@ -193,7 +193,7 @@ def changes(series: dict[str, tuple[np.ndarray, np.ndarray]], bound_m: float, wi
 def spreads(summary: dict) -> bytes:
     """The landing spread (std along Y) of each condition of `ttbot experiment`, in both regimes
     when it has the spin-seen one, against the noise floor and the model floor (the summary of
-    ExperimentResult.summary())."""
+    ExperimentResult.summary()), and each regime's learnable floor when the summary has it."""
     regimes = {"as configured": summary["conditions"], "spin seen": summary.get("spin_seen", {})}
     names = [f"{law}\n{regime}" for regime, rows in regimes.items() for law in rows]
     stds = [100.0 * row["std_y"] for rows in regimes.values() for row in rows.values()]
@@ -201,6 +201,14 @@ def spreads(summary: dict) -> bytes:
     ax.bar(np.arange(len(names)), stds, 0.6, color="#1f77b4")
     ax.axhline(100.0 * summary["noise_floor_std_y"], color="k", ls="--", lw=1, label="noise floor (true ball)")
     ax.axhline(100.0 * summary["model_floor_std_y"], color="#d62728", ls=":", lw=1, label="model floor (ball as seen)")
+    first = 0
+    for key, rows in zip(("conditions", "spin_seen"), regimes.values(), strict=True):
+        floor = summary.get("learnable_floor", {}).get(key)
+        if floor is not None and rows:  # over its own regime's bars
+            label = "learnable floor (best predictor of q)" if first == 0 else None
+            span = (first - 0.4, first + len(rows) - 0.6)
+            ax.hlines(100.0 * floor["floor_std_y"], *span, color="#2ca02c", lw=2, label=label)
+        first += len(rows)
     ax.set_xticks(np.arange(len(names)), names, fontsize=8)
     ax.set_ylabel("landing spread, std Y [cm]")
     ax.legend(fontsize=8)

@@ -10,6 +10,8 @@ when the planner knows more than the robot does:
 - the model floor: the world's own physics, the ball as the robot perceives it (the tracker, the
   spin seen or not as strategy.use_spin_estimate says). Learning can beat it: the landing error
   of an unseen spin or of the tracker's bias depends on the incoming ball, which the memory sees.
+What no learning from the memory's query goes below, the learnable floor, is measured on a larger
+sample of the same sessions in app/sim/predictability.py (`Session.learn` is its hook).
 The spin-seen regime plays the same experiment with the planner using the tracker's spin estimate
 (as the robot does), for the laws of sim.experiment.spin_seen_conditions. The side sessions (the
 spin-seen regime and the floors) run in a second process when sim.experiment.workers is 2.
@@ -37,10 +39,10 @@ from ttbot.physics.prediction import landing
 from ttbot.sim.ball_states import BallStates
 from ttbot.sim.config import SimulatedRobot
 from ttbot.sim.player import Level, MatchConfig, PlayerConfig, aims, body_at_hit, recover, respond, stroke
-from ttbot.sim.world import World
+from ttbot.sim.world import Outcome, World
 from ttbot.strategy.designation import Selection, to_world
 from ttbot.strategy.learning import Learner
-from ttbot.strategy.memory import Memory
+from ttbot.strategy.memory import Memory, ReturnRecord
 from ttbot.strategy.mode import ModeConfig
 from ttbot.strategy.planner import Planner, Refusal, as_planned
 from ttbot.strategy.region import LandingRegion
@@ -149,8 +151,12 @@ class Session:
         if out.on_opponent_half:  # the landing cameras see the table's far half, as the tracker's landing events do
             record = self.planner.record(seen, plan, out.observed_xy)
             if record is not None:
-                self.learner.add(record)
+                self.learn(record, out)
         return error_y
+
+    def learn(self, record: ReturnRecord, outcome: Outcome) -> None:
+        """An observed return's record, for the memory (outcome: what the world did, its true landing)."""
+        self.learner.add(record)
 
 
 def target_yz(cfg: SimulatedRobot) -> np.ndarray:

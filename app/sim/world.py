@@ -77,6 +77,15 @@ class ChangesConfig:
 
 
 @dataclass(frozen=True)
+class LearnableFloorConfig:
+    """`ttbot experiment --learnable`: what any predictor of the query leaves (app/sim/predictability.py)."""
+
+    returns: int = param(6000, ge=100, le=1_000_000)  # returns under full compensation, fitted and held out
+    degree: int = param(3, ge=1, le=5)  # the predictors: polynomials of the query up to this degree
+    fit_share: float = param(0.75, gt=0.0, lt=1.0)  # the share of the returns fitted; the rest is held out
+
+
+@dataclass(frozen=True)
 class ExperimentConfig:
     """The paper's protocol (section 5) in simulation."""
 
@@ -91,6 +100,7 @@ class ExperimentConfig:
     spin_seen_conditions: tuple[Law, ...] = ("none", "y", "xy", "full")
     workers: int = param(2, ge=1, le=2)  # processes of its independent sessions (floors, spin-seen regime, changes)
     changes: ChangesConfig = field(default_factory=ChangesConfig)
+    learnable: LearnableFloorConfig = field(default_factory=LearnableFloorConfig)
 
 
 def true_physics(nominal: PhysicsParams, cfg: WorldConfig) -> PhysicsParams:

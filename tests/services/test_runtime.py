@@ -349,7 +349,13 @@ def test_a_failing_safe_state_hook_and_a_failing_tick_do_not_stop_the_loop(bus_c
 
     node = Broken()
     service = Service(node, bus_cfg)
-    run_with(service, lambda: time.sleep(0.5), stop_after_s=0.0)
+
+    def ten_failures() -> None:  # the loop goes on after each: ten of them come, however slow the host
+        deadline = time.monotonic() + 20.0
+        while len(node.failures) < 10 and time.monotonic() < deadline:
+            time.sleep(0.05)
+
+    run_with(service, ten_failures, stop_after_s=0.0)
     assert len(node.failures) >= 10 and node.failures[0] == ("tick", "KeyError")
     counters = service.counters()
     assert counters["error_KeyError"] == len(node.failures) and counters["error_on_failure_RuntimeError"] >= 10

@@ -63,16 +63,22 @@ def test_experiment_command_prints_the_table_and_json(capsys, tmp_path):
         "sim.experiment.offline_returns=30",
         "sim.experiment.returns_per_condition=20",
         "sim.experiment.conditions=['none','full']",
+        "sim.experiment.learnable.returns=300",
     ]
-    args = ["experiment", "--json", "--plot", str(tmp_path)]
+    args = ["experiment", "--json", "--plot", str(tmp_path), "--learnable"]
     for s in sets:
         args += ["--set", s]
     assert main(args) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     summary = json.loads(lines[-1])
-    assert set(summary) == {"noise_floor_std_y", "model_floor_std_y", "conditions", "spin_seen"}
+    assert set(summary) == {"noise_floor_std_y", "model_floor_std_y", "conditions", "spin_seen", "learnable_floor"}
     assert set(summary["conditions"]["full"]) == {"n", "mean_y", "std_y", "mean_error", "hit_rate"}
     assert any(line.startswith("full ") for line in lines)
+    assert set(summary["learnable_floor"]) == {"conditions", "spin_seen"}
+    assert [line.split(":")[0] for line in lines if line.startswith("learnable floor")] == [
+        "learnable floor (spin seen",  # the default world's planner uses the spin estimate; the side regime too
+        "learnable floor (spin seen",
+    ]
     assert {p.name for p in tmp_path.iterdir()} == {
         "landing_none.png",
         "landing_full.png",
