@@ -2,7 +2,8 @@
 
 The planner is app/strategy/planner.py with the learning memory in SQLite under the data
 folder. A landing event is matched to the last return planned for a hit before it (within
-max_return_flight_s) whose stroke the fsm sent (arm.command names the plan it carries), and
+max_return_flight_s) whose stroke the fsm sent (arm.command names the plan it carries) and the
+arm did not refuse (fsm.state's refused_plan_id: the stroke in force stays the earlier plan's), and
 stored as the nominal model's residual of that command, if it is one to learn from (on the
 table's far half, a residual the model can have: app/strategy/memory.py).
 Nothing about the memory stops the service: an unreadable file is set aside, unusable records
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ttbot.bus.messages import ArmCommand, BallLanding, Message, PlanReply, PlanRequest
+from ttbot.bus.messages import ArmCommand, BallLanding, FsmState, Message, PlanReply, PlanRequest
 from ttbot.services.runtime import Node
 from ttbot.settings import Config
 from ttbot.strategy.learning import Learner
@@ -47,11 +48,14 @@ class StrategyNode(Node):
         self.learner = Learner(Memory(path, record_bounds(cfg)), cfg.strategy.learning)
         self.planner = Planner(cfg.strategy, cfg.physics, cfg.frames.landing, self.learner)
         self.returns = ReturnLog(MAX_RETURN_FLIGHT_S)
-        names = ("requests", "plans", "refusals", "plan_errors", "landings", "learned", "unmatched", "not_learned")
+        names = (
+            "requests", "plans", "refusals", "plan_errors", "landings", "learned", "unmatched", "not_learned",
+            "refused_strokes",
+        )  # fmt: skip
         self.count = dict.fromkeys(names, 0)
 
     def inputs(self) -> tuple[str, ...]:
-        return ("ball.landing", "arm.command")
+        return ("ball.landing", "arm.command", "fsm.state")
 
     def on_message(self, msg: Message, now: float) -> list[Message]:
         if isinstance(msg, PlanRequest):
@@ -60,6 +64,9 @@ class StrategyNode(Node):
             self._learn(msg)
         elif isinstance(msg, ArmCommand):
             self.returns.carried(msg.plan_id)
+        elif isinstance(msg, FsmState) and msg.refused_plan_id:
+            self.count["refused_strokes"] += 1
+            self.returns.refused(msg.refused_plan_id)
         return []
 
     def on_tick(self, now: float) -> list[Message]:

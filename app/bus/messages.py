@@ -188,6 +188,8 @@ class FsmState(Message):
     previous: str
     reason: str
     plan_id: int = param(0, ge=0)  # the plan the input behind it answered (0: none)
+    # a refined plan whose stroke the arm refused: no stroke carries it, the earlier one stays (0: none)
+    refused_plan_id: int = param(0, ge=0)
 
 
 @dataclass(frozen=True, kw_only=True)

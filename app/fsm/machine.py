@@ -140,9 +140,19 @@ class RobotFsm:
         self.reason = reason
         self._say(now, previous, reason, t_capture, plan_id)
 
-    def _say(self, now: float, previous: str, reason: str, t_capture: float, plan_id: int = 0) -> None:
+    def _say(
+        self, now: float, previous: str, reason: str, t_capture: float, plan_id: int = 0, refused_plan_id: int = 0
+    ) -> None:
         self._out.append(
-            FsmState(t=now, state=self.state, previous=previous, reason=reason, t_capture=t_capture, plan_id=plan_id)
+            FsmState(
+                t=now,
+                state=self.state,
+                previous=previous,
+                reason=reason,
+                t_capture=t_capture,
+                plan_id=plan_id,
+                refused_plan_id=refused_plan_id,
+            )
         )
 
     def _flush(self) -> list[Message]:
@@ -297,7 +307,8 @@ class RobotFsm:
         if self.pending is None:
             ball.stroke = ball.in_force  # the next correction starts from the stroke in force
         why = f"new stroke refused by the arm: {st.intent_refused}: the stroke in force stays"
-        self._say(now, self.state, why, t_cap, plan_id)
+        refused = plan_id if plan_id != ball.in_force.plan_id else 0  # a correction carries the plan in force
+        self._say(now, self.state, why, t_cap, plan_id, refused)
 
     def _first_stroke_refused(self, now: float, why_refused: str, intent: ArmCommand, t_cap: float) -> None:
         """The ball's first stroke is not feasible from this prediction: while there is time for a

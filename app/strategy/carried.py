@@ -24,6 +24,11 @@ class CarriedPlans:
         if plan_id and plan_id not in self.ids:
             self.ids.append(plan_id)
 
+    def refused(self, plan_id: int) -> None:
+        """The arm refused the stroke of plan plan_id: the stroke in force carries an earlier plan."""
+        if plan_id in self.ids:
+            self.ids.remove(plan_id)
+
     def __contains__(self, plan_id: int) -> bool:
         return plan_id in self.ids
 

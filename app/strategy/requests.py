@@ -44,9 +44,10 @@ def answer(
 
 class ReturnLog:
     """The last few planned returns, so a landing event finds the return it belongs to: the plan
-    the fsm's stroke carried (arm.command's plan_id), not merely the newest one. A refined plan
-    whose stroke was not feasible leaves the first plan's stroke in force; learning the landing
-    against the refined plan would teach the memory an error the model never made."""
+    the fsm's stroke carried (arm.command's plan_id, unless the arm refused that stroke:
+    fsm.state's refused_plan_id), not merely the newest one. A refined plan whose stroke was not
+    feasible leaves the first plan's stroke in force; learning the landing against the refined
+    plan would teach the memory an error the model never made."""
 
     def __init__(self, max_flight_s: float, keep: int = 8) -> None:
         self.max_flight_s = max_flight_s  # a landing later than this after the hit is not that return's [s]
@@ -61,6 +62,10 @@ class ReturnLog:
     def carried(self, plan_id: int) -> None:
         """A stroke carrying plan plan_id was commanded."""
         self.executed.carried(plan_id)
+
+    def refused(self, plan_id: int) -> None:
+        """The arm refused the stroke of plan plan_id (the fsm's fsm.state says so): it carries none."""
+        self.executed.refused(plan_id)
 
     def match(self, t_landing: float) -> tuple[BallState, Plan] | None:
         """The newest carried plan for a hit before t_landing [s] (the refined one of a ball planned

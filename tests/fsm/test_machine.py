@@ -266,6 +266,7 @@ def test_a_stroke_names_the_plan_it_carries_and_keeps_it_when_a_refined_stroke_i
     (_refined,) = intents(fsm.on_plan(unreachable, now + 0.01))
     (said,) = transitions(fsm.tick(now + 0.015))  # the arm refused it: the reason, recorded
     assert said.state == said.previous == "striking" and said.plan_id == refine.request_id
+    assert said.refused_plan_id == refine.request_id  # no stroke carries it: the strategy must not learn it
     assert said.reason.startswith("new stroke refused by the arm: ") and said.reason.endswith(
         "the stroke in force stays"
     )
@@ -274,6 +275,20 @@ def test_a_stroke_names_the_plan_it_carries_and_keeps_it_when_a_refined_stroke_i
     (corrected,) = intents(fsm.on_prediction(prediction(now + 0.02, t_hit, p_hit=moved), now + 0.02))
     assert corrected.cause == "correction" and corrected.plan_id == request.request_id  # still the first plan's
     assert corrected.racket_velocity == cmd.racket_velocity and corrected.p_hit == moved
+
+
+def test_a_refused_correction_leaves_its_plan_carried(cfg, fsm):
+    """A correction carries the plan in force: its refusal leaves that plan the stroke's, so
+    fsm.state names no refused plan."""
+    t_hit = T0 + 0.6
+    request, cmd = striking(cfg, fsm, t_hit)
+    fsm.tick(t_hit - 0.3)  # the arm took the stroke
+    now = t_hit - 0.25
+    (corrected,) = intents(fsm.on_prediction(prediction(now, t_hit, p_hit=FAR), now))
+    assert corrected.cause == "correction" and corrected.plan_id == request.request_id
+    (said,) = transitions(fsm.tick(now + 0.005))
+    assert said.reason.startswith("new stroke refused by the arm: ") and said.plan_id == request.request_id
+    assert said.refused_plan_id == 0 and fsm.counters["corrections_not_feasible"] == 1 and fsm.ball.in_force == cmd
 
 
 @pytest.mark.parametrize(

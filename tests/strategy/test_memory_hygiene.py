@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from tests.strategy.test_memory import record
-from ttbot.bus.messages import ArmCommand, BallLanding, BallPrediction, PlanReply, PlanRequest
+from ttbot.bus.messages import ArmCommand, BallLanding, BallPrediction, FsmState, PlanReply, PlanRequest
 from ttbot.services.runtime import Harness
 from ttbot.services.strategy import StrategyNode, record_bounds
 from ttbot.settings import load_config
@@ -66,6 +66,27 @@ def test_a_landing_is_learned_against_the_plan_the_stroke_carried(cfg):
     assert node.learner.memory.column("p_x")[:, 0] == pytest.approx([0.36])  # plan 1's P_rein, not plan 2's 0.30
     h.send(BallLanding(t=11.0, ball_id=3, p=GOOD_LANDING, on_table=True), 11.0)
     assert node.counters()["unmatched"] == 1  # one landing per return
+    node.close()
+
+
+def test_a_landing_after_a_refused_refined_stroke_is_learned_against_the_stroke_in_force(cfg):
+    """The refined plan's stroke was sent, the arm refused it (the fsm says so in fsm.state): the
+    first plan's stroke met the ball, so the landing is plan 1's."""
+    node = StrategyNode(cfg)
+    h = Harness(node)
+    h.send(PlanRequest(request_id=1, prediction=replace(PREDICTION, t=10.0), mode="cooperative"), 10.0)
+    h.send(stroke(1, 10.4), 10.0)
+    refined = replace(PREDICTION, t=10.25, p_hit=(0.30, -1.2, 0.36))
+    assert h.send(PlanRequest(request_id=2, prediction=refined, mode="cooperative"), 10.25)[0].ok
+    h.send(stroke(2, 10.4), 10.26)
+    refusal = FsmState(
+        t=10.27, state="striking", previous="striking", reason="new stroke refused by the arm: ...", plan_id=2,
+        refused_plan_id=2,
+    )  # fmt: skip
+    h.send(refusal, 10.27)
+    h.send(BallLanding(t=10.9, ball_id=3, p=GOOD_LANDING, on_table=True), 10.9)
+    assert node.counters()["learned"] == 1 and node.counters()["refused_strokes"] == 1
+    assert node.learner.memory.column("p_x")[:, 0] == pytest.approx([0.36])  # plan 1's P_rein, not plan 2's 0.30
     node.close()
 
 
