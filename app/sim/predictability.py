@@ -23,9 +23,10 @@ scored on the rest against the true landing point (the landing cameras' noise is
 learned from, not in a return's spread). A correction by a predictor f lands a return at
 target - f(q) + residual: the held-out spread of residual - f(q) for the best of them is what no
 learning from this query goes below (to first order: a correction by f instead of the memory's
-estimate changes the stroke a little, and the residual with it). On config/scenarios/paper.toml
-the cubic's is within 1 % of degree 4's and 5's, and the locally linear estimator's with
-k = 960 is 0.5 % above it: the predictor has converged.
+estimate changes the stroke a little, and the residual with it). It is the floor of the
+predictors tried, so an upper bound of the true one: on config/scenarios/paper.toml (spin
+unseen) 6,000 returns give 0.0713 m (the cubic), 20,000 give 0.0670 m (degree 4; degrees 1-5
+0.0715, 0.0685, 0.0675, 0.0670, 0.0675 m: the fifth overfits).
 The polynomial terms are ten lines of numpy; scikit-learn's PolynomialFeatures and Ridge would
 be a dependency of some 40 MB for them.
 """
