@@ -13,8 +13,8 @@ fit and the rest are predicted, along y (the table's length, the landing frame's
   residual's smooth dependence on the incoming ball and the stroke, fitted on every record;
 - the configured estimator (app/strategy/dwa.py) built on the fitted records.
 
-The learnable floor (`learnable_floor`) asks the same of a sample large enough for the predictor
-to have converged, made the way compensated returns are: after the offline phase,
+The learnable floor (`learnable_floor`) asks the same of a sample far larger than the
+experiment's memory, made the way compensated returns are: after the offline phase,
 sim.experiment.learnable.returns returns under full compensation by the configured learning (so
 their strokes are the corrected ones: a shorter landing is a slower stroke, which spreads less);
 the residual of each along Y (the nominal model's, for the command sent, as the memory records
@@ -126,7 +126,7 @@ class LearnableFloor:
 
 
 class _Sampling(Session):
-    """A session that also keeps each learned return's record and true landing point."""
+    """A session that also keeps each observed return's record (learned from or not) and true landing point."""
 
     def __init__(self, cfg: SimulatedRobot, balls: BallStates, seed: int) -> None:
         super().__init__(cfg, balls, cfg.physics, seed)
