@@ -91,18 +91,18 @@ def plan_intent(
     normal = np.array(intent.racket_normal)
     centre = face_centre(np.array(intent.p_hit), normal, ball_radius_m)
     v = np.array(intent.racket_velocity)
-    shares = (cfg.change_limit_share if start.in_progress else cfg.stroke_limit_share, 1.0)
-    for share in shares[:-1]:
-        try:
-            return plan_strike(
-                arm, start.t0, start.q, start.dq, intent.t_hit, centre, normal, v, start.q_seed, share, start.ddq
-            )
-        except PlanningRefusal as refusal:
-            if refusal.reason not in ("velocity_limit", "acceleration_limit"):
-                raise
-    return plan_strike(
-        arm, start.t0, start.q, start.dq, intent.t_hit, centre, normal, v, start.q_seed, shares[-1], start.ddq
-    )
+
+    def strike(limit_share: float) -> Strike:
+        return plan_strike(
+            arm, start.t0, start.q, start.dq, intent.t_hit, centre, normal, v, start.q_seed, limit_share, start.ddq
+        )
+
+    try:
+        return strike(cfg.change_limit_share if start.in_progress else cfg.stroke_limit_share)
+    except PlanningRefusal as refusal:
+        if refusal.reason not in ("velocity_limit", "acceleration_limit"):
+            raise
+    return strike(1.0)
 
 
 def stroke_for(

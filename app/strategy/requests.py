@@ -57,7 +57,7 @@ class ReturnLog:
 
     def add(self, request_id: int, p_rein: BallState, plan: Plan) -> None:
         self.planned = [*self.planned[1 - self.keep :], (request_id, p_rein, plan)]
-        self.executed.planned(request_id)
+        self.executed.discard(request_id)  # answered: no stroke carries it yet
 
     def carried(self, plan_id: int) -> None:
         """A stroke carrying plan plan_id was commanded."""
@@ -65,7 +65,7 @@ class ReturnLog:
 
     def refused(self, plan_id: int) -> None:
         """The arm refused the stroke of plan plan_id (the fsm's fsm.state says so): it carries none."""
-        self.executed.refused(plan_id)
+        self.executed.discard(plan_id)
 
     def match(self, t_landing: float) -> tuple[BallState, Plan] | None:
         """The newest carried plan for a hit before t_landing [s] (the refined one of a ball planned

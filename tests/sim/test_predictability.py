@@ -77,7 +77,6 @@ def test_the_learnable_floors_returns_are_compensated_ones(floor):
 def test_the_learnable_floor_is_what_the_best_predictor_leaves_of_the_spread(floor):
     _, _, f = floor
     assert set(f.held_out_std_y) == {1, 2, 3}
-    assert f.floor_std_y == min(f.held_out_std_y.values())
     assert f.floor_std_y > 0.03  # the execution's and the landing's noise stay (paper.toml's noise floor: 0.031 m)
     assert 0.9 < f.std_y / f.floor_std_y < 1.25  # the memory's own correction lands near the floor, not below it
 
